@@ -1,0 +1,150 @@
+// pybind11 module gs3lam._C: thin functions over raw pointers and sizes.
+// No torch headers and no libtorch link: the Python side passes
+// tensor.data_ptr() values and allocates every buffer, so one build works with
+// any torch version.
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/camera.h"
+#include "cpu/parallel.h"
+#include "cpu/stages.h"
+
+namespace py = pybind11;
+using gs3lam::Camera;
+using Ptr = std::uintptr_t;
+
+namespace {
+
+template <typename T>
+T* as(Ptr p) {
+  return reinterpret_cast<T*>(p);
+}
+
+Camera host_camera(Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane) {
+  return gs3lam::make_camera(as<const float>(viewmat), as<const float>(K), width, height, near_plane,
+                             far_plane);
+}
+
+// Stages that only need the image size (binning) get a camera without pose.
+Camera image_only_camera(int width, int height) {
+  const float identity[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  const float K[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  return gs3lam::make_camera(identity, K, width, height, 0.0f, 0.0f);
+}
+
+std::vector<std::string> backends() {
+  std::vector<std::string> names{"cpu"};
+#ifdef GS3LAM_WITH_CUDA
+  names.push_back("cuda");
+#endif
+  return names;
+}
+
+bool built_with_openmp() {
+#ifdef _OPENMP
+  return true;
+#else
+  return false;
+#endif
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_C, m) {
+  m.doc() = "gs3lam native rasterizer stages (raw-pointer interface; use gs3lam.rasterize).";
+  m.def("backends", &backends, "Backends this build contains.");
+  m.def("built_with_openmp", &built_with_openmp);
+  m.def("max_threads", &gs3lam::cpu::max_threads);
+  m.attr("tile_size") = gs3lam::kTileSize;
+
+  const auto nogil = py::call_guard<py::gil_scoped_release>();
+
+  m.def(
+      "project_forward_cpu",
+      [](int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic, Ptr viewmat, Ptr K, int width,
+         int height, float near_plane, float far_plane, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
+         Ptr tiles_touched, int num_threads) {
+        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                            as<const float>(scales), isotropic};
+        const gs3lam::cpu::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
+                                              as<int32_t>(radii), as<int32_t>(tiles_touched)};
+        gs3lam::cpu::project_forward(g, host_camera(viewmat, K, width, height, near_plane, far_plane),
+                                     out, num_threads);
+      },
+      nogil);
+
+  m.def(
+      "bin_gaussians_cpu",
+      [](int64_t n, Ptr means2d, Ptr depths, Ptr radii, int width, int height, int64_t n_isect,
+         Ptr sorted_ids, Ptr tile_starts, int num_threads) {
+        const gs3lam::cpu::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
+        gs3lam::cpu::bin_gaussians(n, as<const float>(means2d), as<const float>(depths),
+                                   as<const int32_t>(radii), image_only_camera(width, height), n_isect,
+                                   out, num_threads);
+      },
+      nogil);
+
+  m.def(
+      "blend_forward_cpu",
+      [](int width, int height, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
+         Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts,
+         Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
+         int num_threads) {
+        const gs3lam::cpu::BlendInputs in{as<const float>(means2d),    as<const float>(conics),
+                                          as<const float>(depths),     as<const int32_t>(radii),
+                                          as<const float>(opacities),  as<const float>(colors),
+                                          as<const float>(features),   n_features,
+                                          as<const float>(background), as<const int32_t>(sorted_ids),
+                                          as<const int64_t>(tile_starts)};
+        const gs3lam::cpu::BlendOutputs out{as<float>(out_color), as<float>(out_features),
+                                            as<float>(out_depth), as<float>(out_transmittance),
+                                            as<int32_t>(out_n_contrib)};
+        gs3lam::cpu::blend_forward(image_only_camera(width, height), in, out, num_threads);
+      },
+      nogil);
+
+  m.def(
+      "blend_backward_cpu",
+      [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
+         Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
+         Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
+         Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
+         Ptr d_colors, Ptr d_features, Ptr d_background, int num_threads) {
+        const gs3lam::cpu::BlendInputs in{as<const float>(means2d),    as<const float>(conics),
+                                          as<const float>(depths),     as<const int32_t>(radii),
+                                          as<const float>(opacities),  as<const float>(colors),
+                                          as<const float>(features),   n_features,
+                                          as<const float>(background), as<const int32_t>(sorted_ids),
+                                          as<const int64_t>(tile_starts)};
+        const gs3lam::cpu::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
+                                             as<const float>(up_depth), as<const float>(up_alpha)};
+        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),  as<float>(d_conics),
+                                                   as<float>(d_depths),   as<float>(d_opacities),
+                                                   as<float>(d_colors),   as<float>(d_features),
+                                                   as<float>(d_background)};
+        gs3lam::cpu::blend_backward(image_only_camera(width, height), n, in,
+                                    as<const float>(transmittance), as<const int32_t>(n_contrib), up,
+                                    out, num_threads);
+      },
+      nogil);
+
+  m.def(
+      "project_backward_cpu",
+      [](int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic, Ptr viewmat, Ptr K, int width,
+         int height, float near_plane, float far_plane, Ptr radii, Ptr up_means2d, Ptr up_conics,
+         Ptr up_depths, Ptr d_means, Ptr d_quats, Ptr d_scales, Ptr d_viewmat, int num_threads) {
+        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                            as<const float>(scales), isotropic};
+        const gs3lam::cpu::ProjectGradients up{as<const float>(up_means2d), as<const float>(up_conics),
+                                               as<const float>(up_depths)};
+        const gs3lam::cpu::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
+                                                     as<float>(d_scales), as<float>(d_viewmat)};
+        gs3lam::cpu::project_backward(g, host_camera(viewmat, K, width, height, near_plane, far_plane),
+                                      as<const int32_t>(radii), up, out, num_threads);
+      },
+      nogil);
+}

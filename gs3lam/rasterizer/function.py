@@ -1,0 +1,84 @@
+"""The autograd.Function that chains the native stages forward and backward."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from gs3lam.rasterizer import stages
+
+
+class RasterizeGaussians(torch.autograd.Function):
+    """All outputs in one pass: one projection, one sort, one blend.
+
+    Inputs are validated, contiguous float32 tensors on one device. Returns
+    color [H,W,3], features [H,W,C], depth [H,W,1], alpha [H,W,1], radii [N].
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any,
+        means: torch.Tensor,
+        quats: torch.Tensor,
+        scales: torch.Tensor,
+        opacities: torch.Tensor,
+        colors: torch.Tensor,
+        features: torch.Tensor,
+        background: torch.Tensor,
+        viewmat: torch.Tensor,
+        cam: stages.Camera,
+    ) -> tuple[torch.Tensor, ...]:
+        proj = stages.project(means, quats, scales, cam)
+        bins = stages.bin_gaussians(proj, cam)
+        blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
+        ctx.cam = cam
+        ctx.proj = proj
+        ctx.bins = bins
+        # Only buffers that are not returned: holding an output here would make
+        # a reference cycle through its grad_fn.
+        ctx.transmittance = blended.transmittance
+        ctx.n_contrib = blended.n_contrib
+        ctx.save_for_backward(means, quats, scales, opacities, colors, features, background)
+        ctx.mark_non_differentiable(proj.radii)
+        alpha = (1.0 - blended.transmittance).unsqueeze(-1)
+        return blended.color, blended.features, blended.depth.unsqueeze(-1), alpha, proj.radii
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: Any,
+        grad_color: torch.Tensor | None,
+        grad_features: torch.Tensor | None,
+        grad_depth: torch.Tensor | None,
+        grad_alpha: torch.Tensor | None,
+        _grad_radii: torch.Tensor | None,
+    ) -> tuple[torch.Tensor | None, ...]:
+        means, quats, scales, opacities, colors, features, background = ctx.saved_tensors
+        cam, T = ctx.cam, ctx.transmittance
+        h, w = cam.height, cam.width
+
+        def upstream(g: torch.Tensor | None, *shape: int) -> torch.Tensor:
+            if g is None:
+                return T.new_zeros(shape)
+            return g.to(torch.float32).contiguous().view(shape)
+
+        g2d = stages.blend_backward(
+            ctx.proj, ctx.bins, opacities, colors, features, background, T, ctx.n_contrib,
+            upstream(grad_color, h, w, 3),
+            upstream(grad_features, h, w, features.shape[1]),
+            upstream(grad_depth, h, w),
+            upstream(grad_alpha, h, w),  # of alpha = 1 - T, as the native backward expects
+            cam,
+        )  # fmt: skip
+        g3d = stages.project_backward(means, quats, scales, cam, ctx.proj, g2d)
+        return (
+            g3d.means,
+            g3d.quats,
+            g3d.scales,
+            g2d.opacities,
+            g2d.colors,
+            g2d.features,
+            g2d.background,
+            g3d.viewmat,
+            None,
+        )
