@@ -13,11 +13,11 @@ struct AlphaGradient {
   float opacity;
 };
 
-// d_alpha: dL/dalpha at this pixel. The clamp at 0.99 has zero gradient.
-GS3LAM_HD AlphaGradient alpha_backward(float opacity, Sym2 conic, float dx, float dy, float d_alpha) {
+// d_alpha: dL/dalpha at this pixel; gauss = exp(power) from gaussian_alpha().
+// The clamp at 0.99 has zero gradient.
+GS3LAM_HD AlphaGradient alpha_backward(float opacity, float gauss, Sym2 conic, float dx, float dy,
+                                       float d_alpha) {
   AlphaGradient g{{0.0f, 0.0f}, {0.0f, 0.0f, 0.0f}, 0.0f};
-  const float power = gaussian_power(conic, dx, dy);
-  const float gauss = expf(power);
   if (opacity * gauss > kAlphaMax) return g;
   g.opacity = d_alpha * gauss;
   const float d_power = d_alpha * opacity * gauss;

@@ -17,12 +17,118 @@ constexpr int kSlotMean = 0, kSlotConic = 2, kSlotOpacity = 5, kSlotChannels = 6
 // threads share the work rather than the memory growing with the core count.
 constexpr double kBufferBudgetBytes = 1024.0 * 1024.0 * 1024.0;
 
+struct BackwardScratch {
+  std::vector<float> up_ch;  // [256, n_ch] dL/d(channel) per pixel
+  std::vector<float> acc;    // [256, n_ch] blend of what lies behind, per pixel
+  std::vector<float> vals, d_vals;
+  float T[kTilePixels], T_final[kTilePixels], alpha_minus_bg[kTilePixels];
+  int32_t last[kTilePixels];
+  int order[kTilePixels];          // tile pixels by decreasing n_contrib
+  uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
+  float alpha_row[kTileSize], gauss_row[kTileSize];
+  double background[3];
+};
+
+// One tile, back to front over its list, Gaussians outer and pixels inner;
+// the transmittance is recovered by division (T_before = T_after / (1 - alpha)).
+GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
+                                            const float* transmittance, const int32_t* n_contrib,
+                                            const BlendGradients& up, int64_t tile, int stride,
+                                            float* grads, BackwardScratch& s) {
+  const int n_ch = blend_channels(in);
+  const int C = in.n_features;
+  const TileBox b = tile_box(cam, tile);
+  std::fill(s.acc.begin(), s.acc.end(), 0.0f);
+  int n_pix = 0;
+  for (int ly = 0; ly < b.h; ++ly)
+    for (int lx = 0; lx < b.w; ++lx) {
+      const int p = ly * kTileSize + lx;
+      const int64_t pix = static_cast<int64_t>(b.y0 + ly) * cam.width + (b.x0 + lx);
+      float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
+      for (int c = 0; c < 3; ++c) g[c] = up.color[3 * pix + c];
+      g[3] = up.depth[pix];
+      for (int c = 0; c < C; ++c) g[4 + c] = up.features[C * pix + c];
+      s.T[p] = s.T_final[p] = transmittance[pix];
+      const float bg_dot = g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
+      // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
+      s.alpha_minus_bg[p] = up.alpha[pix] - bg_dot;
+      for (int c = 0; c < 3; ++c) s.background[c] += static_cast<double>(s.T_final[p]) * g[c];
+      s.last[p] = n_contrib[pix];
+      s.order[n_pix++] = p;
+    }
+  const int32_t* last = s.last;
+  std::sort(s.order, s.order + n_pix, [last](int a, int c) { return last[a] > last[c]; });
+  for (int ly = 0; ly < kTileSize; ++ly) s.row_active[ly] = 0u;
+  // A pixel joins once k drops below its n_contrib, and then stays.
+  int next_join = 0;
+  const int64_t begin = in.tile_starts[tile];
+  const int32_t max_last = n_pix > 0 ? last[s.order[0]] : 0;
+  for (int64_t k = max_last - 1; k >= 0; --k) {
+    for (; next_join < n_pix && last[s.order[next_join]] > k; ++next_join) {
+      const int p = s.order[next_join];
+      s.row_active[p / kTileSize] |= 1u << (p % kTileSize);
+    }
+    if (k >= kPrefetchDistance) prefetch_gaussian(in, in.sorted_ids[begin + k - kPrefetchDistance]);
+    const int32_t gid = in.sorted_ids[begin + k];
+    const float u = in.means2d[2 * gid], v = in.means2d[2 * gid + 1];
+    const Sym2 conic{in.conics[3 * gid], in.conics[3 * gid + 1], in.conics[3 * gid + 2]};
+    const float opacity = in.opacities[gid];
+    const LocalRange l = gaussian_range(b, u, v, in.radii[gid]);
+    const uint32_t span = column_mask(l);
+    bool touched = false;
+    float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;
+    for (int ly = l.ly0; ly < l.ly1; ++ly) {
+      uint32_t todo = s.row_active[ly] & span;
+      if (!todo) continue;
+      const float dy = static_cast<float>(b.y0 + ly) - v;
+      todo &= row_alphas(b, u, dy, conic, opacity, s.alpha_row, s.gauss_row);
+      while (todo) {
+        const int lx = lowest_bit(todo);
+        todo &= todo - 1u;
+        const int p = ly * kTileSize + lx;
+        const float dx = static_cast<float>(b.x0 + lx) - u;
+        const float alpha = s.alpha_row[lx];
+        if (!touched) {
+          gather_channels(in, gid, s.vals.data());
+          std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
+          touched = true;
+        }
+        const float one_minus = 1.0f - alpha;
+        s.T[p] /= one_minus;
+        const float w = alpha * s.T[p];
+        const float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
+        float* a = s.acc.data() + static_cast<size_t>(p) * n_ch;
+        float d_alpha = 0.0f;
+        for (int c = 0; c < n_ch; ++c) {
+          s.d_vals[c] += w * g[c];
+          d_alpha += (s.vals[c] - a[c]) * g[c];
+          a[c] = alpha * s.vals[c] + one_minus * a[c];
+        }
+        d_alpha = d_alpha * s.T[p] + s.alpha_minus_bg[p] * s.T_final[p] / one_minus;
+        const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy, d_alpha);
+        d_mean[0] += ag.mean2d.x;
+        d_mean[1] += ag.mean2d.y;
+        d_conic[0] += ag.conic.a;
+        d_conic[1] += ag.conic.b;
+        d_conic[2] += ag.conic.c;
+        d_opacity += ag.opacity;
+      }
+    }
+    if (!touched) continue;
+    float* slot = grads + static_cast<size_t>(gid) * stride;
+    slot[kSlotMean] += d_mean[0];
+    slot[kSlotMean + 1] += d_mean[1];
+    for (int c = 0; c < 3; ++c) slot[kSlotConic + c] += d_conic[c];
+    slot[kSlotOpacity] += d_opacity;
+    for (int c = 0; c < n_ch; ++c) slot[kSlotChannels + c] += s.d_vals[c];
+  }
+}
+
 }  // namespace
 
-// Back to front over each tile's list, Gaussians outer and pixels inner, the
-// transmittance recovered by division (T_before = T_after / (1 - alpha)).
-// Each thread accumulates into its own buffer (static schedule, so the sums
-// are deterministic); the buffers are reduced in thread order at the end.
+// Each thread accumulates per-Gaussian gradients into its own buffer (static
+// schedule, so the sums are deterministic); the buffers are reduced in thread
+// order at the end. No atomics in the hot loop.
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,
                     const int32_t* n_contrib, const BlendGradients& up, const BlendInputGradients& out,
                     int num_threads) {
@@ -38,88 +144,17 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
 #pragma omp parallel num_threads(threads)
   {
     const int me = thread_index();
+    BackwardScratch scratch;
+    scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
+    scratch.acc.resize(static_cast<size_t>(kTilePixels) * n_ch);
+    scratch.vals.resize(n_ch);
+    scratch.d_vals.resize(n_ch);
+    for (double& v : scratch.background) v = 0.0;
     float* grads = buffers.data() + static_cast<size_t>(me) * n * stride;
-    double bg[3] = {0.0, 0.0, 0.0};
-    std::vector<float> up_ch(static_cast<size_t>(kTilePixels) * n_ch);  // dL/d(channel) per pixel
-    std::vector<float> acc(static_cast<size_t>(kTilePixels) * n_ch);    // blend of what lies behind
-    std::vector<float> vals(n_ch), d_vals(n_ch);
-    float T[kTilePixels], T_final[kTilePixels], alpha_minus_bg[kTilePixels];
-    int32_t last[kTilePixels];
 #pragma omp for schedule(static, 1)
-    for (int64_t tile = 0; tile < n_tiles; ++tile) {
-      const TileBox b = tile_box(cam, tile);
-      std::fill(acc.begin(), acc.end(), 0.0f);
-      int32_t max_last = 0;
-      for (int p = 0; p < kTilePixels; ++p) last[p] = 0;
-      for (int ly = 0; ly < b.h; ++ly)
-        for (int lx = 0; lx < b.w; ++lx) {
-          const int p = ly * kTileSize + lx;
-          const int64_t pix = static_cast<int64_t>(b.y0 + ly) * cam.width + (b.x0 + lx);
-          float* g = up_ch.data() + static_cast<size_t>(p) * n_ch;
-          for (int c = 0; c < 3; ++c) g[c] = up.color[3 * pix + c];
-          g[3] = up.depth[pix];
-          for (int c = 0; c < C; ++c) g[4 + c] = up.features[C * pix + c];
-          T[p] = T_final[p] = transmittance[pix];
-          const float bg_dot = g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
-          // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
-          alpha_minus_bg[p] = up.alpha[pix] - bg_dot;
-          for (int c = 0; c < 3; ++c) bg[c] += static_cast<double>(T_final[p]) * g[c];
-          last[p] = n_contrib[pix];
-          max_last = std::max(max_last, last[p]);
-        }
-      const int64_t begin = in.tile_starts[tile];
-      for (int64_t k = max_last - 1; k >= 0; --k) {
-        const int32_t gid = in.sorted_ids[begin + k];
-        const float u = in.means2d[2 * gid], v = in.means2d[2 * gid + 1];
-        const Sym2 conic{in.conics[3 * gid], in.conics[3 * gid + 1], in.conics[3 * gid + 2]};
-        const float opacity = in.opacities[gid];
-        const LocalRange l = gaussian_range(b, u, v, in.radii[gid]);
-        bool touched = false;
-        float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;
-        for (int ly = l.ly0; ly < l.ly1; ++ly) {
-          const float dy = static_cast<float>(b.y0 + ly) - v;
-          for (int lx = l.lx0; lx < l.lx1; ++lx) {
-            const int p = ly * kTileSize + lx;
-            if (k >= last[p]) continue;
-            const float dx = static_cast<float>(b.x0 + lx) - u;
-            const float alpha = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
-            if (alpha == 0.0f) continue;
-            if (!touched) {
-              gather_channels(in, gid, vals.data());
-              std::fill(d_vals.begin(), d_vals.end(), 0.0f);
-              touched = true;
-            }
-            const float one_minus = 1.0f - alpha;
-            T[p] /= one_minus;
-            const float w = alpha * T[p];
-            const float* g = up_ch.data() + static_cast<size_t>(p) * n_ch;
-            float* a = acc.data() + static_cast<size_t>(p) * n_ch;
-            float d_alpha = 0.0f;
-            for (int c = 0; c < n_ch; ++c) {
-              d_vals[c] += w * g[c];
-              d_alpha += (vals[c] - a[c]) * g[c];
-              a[c] = alpha * vals[c] + one_minus * a[c];
-            }
-            d_alpha = d_alpha * T[p] + alpha_minus_bg[p] * T_final[p] / one_minus;
-            const AlphaGradient ag = alpha_backward(opacity, conic, dx, dy, d_alpha);
-            d_mean[0] += ag.mean2d.x;
-            d_mean[1] += ag.mean2d.y;
-            d_conic[0] += ag.conic.a;
-            d_conic[1] += ag.conic.b;
-            d_conic[2] += ag.conic.c;
-            d_opacity += ag.opacity;
-          }
-        }
-        if (!touched) continue;
-        float* slot = grads + static_cast<size_t>(gid) * stride;
-        slot[kSlotMean] += d_mean[0];
-        slot[kSlotMean + 1] += d_mean[1];
-        for (int c = 0; c < 3; ++c) slot[kSlotConic + c] += d_conic[c];
-        slot[kSlotOpacity] += d_opacity;
-        for (int c = 0; c < n_ch; ++c) slot[kSlotChannels + c] += d_vals[c];
-      }
-    }
-    for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = bg[c];
+    for (int64_t tile = 0; tile < n_tiles; ++tile)
+      blend_tile_backward(cam, in, transmittance, n_contrib, up, tile, stride, grads, scratch);
+    for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
 
   // Reduce into thread 0's buffer, in thread order.

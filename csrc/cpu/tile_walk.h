@@ -4,13 +4,28 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 
+#include "../core/blend.h"
 #include "../core/camera.h"
 #include "stages.h"
 
 namespace gs3lam::cpu {
 
 constexpr int kTilePixels = kTileSize * kTileSize;
+
+// Per-tile kernels are compiled twice on x86-64 Linux with GCC, for AVX2
+// machines and for the baseline; the loader picks one at start-up, so a
+// portable wheel still runs at AVX2 speed.
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define GS3LAM_TILE_KERNEL __attribute__((target_clones("avx2", "default")))
+#else
+#define GS3LAM_TILE_KERNEL
+#endif
+
+// Tile lists visit Gaussians in depth order, i.e. randomly in memory: fetch
+// the data of the Gaussian this many entries ahead.
+constexpr int kPrefetchDistance = 8;
 
 struct TileBox {
   int x0, y0, w, h;  // first pixel and size (edge tiles are smaller)
@@ -42,6 +57,38 @@ inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius)
   return l;
 }
 
+// Bits of the columns [lx0, lx1).
+inline uint32_t column_mask(const LocalRange& l) {
+  return l.lx0 >= l.lx1 ? 0u : ((1u << l.lx1) - 1u) & ~((1u << l.lx0) - 1u);
+}
+
+// Alpha (0 = skipped) and exp(power) of one Gaussian at the 16 pixel centres
+// of a tile row, evaluated branch-free so the loop vectorises; returns the bit
+// mask of pixels with alpha > 0.
+inline uint32_t row_alphas(const TileBox& b, float u, float dy, Sym2 conic, float opacity,
+                           float* __restrict__ alpha, float* __restrict__ gauss) {
+#pragma omp simd
+  for (int lx = 0; lx < kTileSize; ++lx) {
+    const float dx = static_cast<float>(b.x0 + lx) - u;
+    const AlphaSample s = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
+    alpha[lx] = s.alpha;
+    gauss[lx] = s.gauss;
+  }
+  uint32_t mask = 0u;
+  for (int lx = 0; lx < kTileSize; ++lx) mask |= static_cast<uint32_t>(alpha[lx] > 0.0f) << lx;
+  return mask;
+}
+
+inline int lowest_bit(uint32_t m) {
+#if defined(__GNUC__) || defined(__clang__)
+  return __builtin_ctz(m);
+#else
+  int i = 0;
+  while (!(m & 1u)) m >>= 1, ++i;
+  return i;
+#endif
+}
+
 // Channels blended with the same weights: color (3), depth (1), features (C).
 inline int blend_channels(const BlendInputs& in) { return 4 + in.n_features; }
 
@@ -52,6 +99,19 @@ inline void gather_channels(const BlendInputs& in, int32_t g, float* vals) {
   vals[3] = in.depths[g];
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g;
   for (int c = 0; c < in.n_features; ++c) vals[4 + c] = f[c];
+}
+
+inline void prefetch_gaussian(const BlendInputs& in, int32_t g) {
+#if defined(__GNUC__) || defined(__clang__)
+  __builtin_prefetch(in.means2d + 2 * g);
+  __builtin_prefetch(in.conics + 3 * g);
+  __builtin_prefetch(in.opacities + g);
+  __builtin_prefetch(in.radii + g);
+  __builtin_prefetch(in.colors + 3 * g);
+  __builtin_prefetch(in.depths + g);
+  const float* f = in.features + static_cast<int64_t>(in.n_features) * g;
+  for (int c = 0; c < in.n_features; c += 16) __builtin_prefetch(f + c);
+#endif
 }
 
 }  // namespace gs3lam::cpu
