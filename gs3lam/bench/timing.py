@@ -1,0 +1,221 @@
+"""Timing helpers for the rasterizer benchmarks.
+
+Each iteration is timed on its own, with the device synchronised before and after, so that
+the numbers are per-call latencies (what a SLAM loop waits for), not throughput of a queue
+of asynchronous launches.
+"""
+
+import logging
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Optional, Union
+
+import torch
+
+from gs3lam.bench.boxroom import BoxRoomScene
+
+logger = logging.getLogger(__name__)
+
+DeviceLike = Union[str, torch.device]
+
+# Every float input the rasterizer differentiates, the camera pose included.
+DIFFERENTIABLE_INPUTS = ("means", "quats", "scales", "opacities", "colors", "features", "viewmat")
+RENDERED_OUTPUTS = ("color", "features", "depth", "alpha")
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Per-call wall time over the timed iterations, in milliseconds."""
+
+    median_ms: float
+    p10_ms: float
+    p90_ms: float
+    iters: int
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "median_ms": self.median_ms,
+            "p10_ms": self.p10_ms,
+            "p90_ms": self.p90_ms,
+            "iters": self.iters,
+        }
+
+
+@dataclass(frozen=True)
+class RasterizeTiming:
+    """Forward-only and forward+backward timings of one scene; peak memory on CUDA only."""
+
+    forward: TimingStats
+    forward_backward: TimingStats
+    peak_memory_forward_bytes: Optional[int]
+    peak_memory_forward_backward_bytes: Optional[int]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "forward": self.forward.as_dict(),
+            "forward_backward": self.forward_backward.as_dict(),
+            "peak_memory_forward_bytes": self.peak_memory_forward_bytes,
+            "peak_memory_forward_backward_bytes": self.peak_memory_forward_backward_bytes,
+        }
+
+
+def median_ms(fn: Callable[[], Any], warmup: int, iters: int, device: DeviceLike) -> TimingStats:
+    """Call `fn` `warmup` times untimed, then time `iters` calls one by one.
+
+    On CUDA each call is bracketed by CUDA events on the current stream and the device is
+    synchronised around it; on CPU `time.perf_counter` is used.
+    """
+    if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
+        raise ValueError(f"warmup must be an int >= 0, got {warmup!r}")
+    if isinstance(iters, bool) or not isinstance(iters, int) or iters < 1:
+        raise ValueError(f"iters must be an int >= 1, got {iters!r}")
+    device = torch.device(device)
+    for _ in range(warmup):
+        fn()
+    if device.type == "cuda":
+        times = _time_cuda(fn, iters, device)
+    else:
+        times = _time_host(fn, iters)
+    times.sort()
+    return TimingStats(
+        median_ms=_quantile(times, 0.5),
+        p10_ms=_quantile(times, 0.1),
+        p90_ms=_quantile(times, 0.9),
+        iters=iters,
+    )
+
+
+def time_rasterize(
+    scene: BoxRoomScene,
+    device: DeviceLike,
+    warmup: int,
+    iters: int,
+    rasterize_fn: Callable[..., Any],
+) -> RasterizeTiming:
+    """Time `rasterize_fn(**scene.as_kwargs())` forward alone and forward+backward.
+
+    Forward runs under `torch.no_grad()` (pure rendering, as when measuring FPS).
+    Forward+backward makes every differentiable input a leaf that requires grad, renders,
+    takes loss = sum over colour, features, depth and alpha of `output.abs().mean()` (an L1
+    against zero; the mean keeps every output's weight independent of resolution) and calls
+    `loss.backward()`. `rasterize_fn` must return an object with those attributes, as
+    `gs3lam.rasterize` does.
+    """
+    device = torch.device(device)
+    logger.debug(
+        "timing %d Gaussians at %dx%d on %s", scene.num_gaussians, scene.width, scene.height, device
+    )
+    inputs = scene.to(device=device).as_kwargs()
+
+    def forward() -> None:
+        with torch.no_grad():
+            rasterize_fn(**inputs)
+
+    leaves = {
+        name: inputs[name].detach().clone().requires_grad_(True) for name in DIFFERENTIABLE_INPUTS
+    }
+    grad_inputs = {**inputs, **leaves}
+
+    def forward_backward() -> None:
+        for leaf in leaves.values():
+            leaf.grad = None
+        _l1_of_outputs(rasterize_fn(**grad_inputs)).backward()
+
+    forward_stats, forward_peak = _timed_with_peak_memory(forward, warmup, iters, device)
+    backward_stats, backward_peak = _timed_with_peak_memory(forward_backward, warmup, iters, device)
+    return RasterizeTiming(
+        forward=forward_stats,
+        forward_backward=backward_stats,
+        peak_memory_forward_bytes=forward_peak,
+        peak_memory_forward_backward_bytes=backward_peak,
+    )
+
+
+def environment_info(device: DeviceLike) -> dict[str, Any]:
+    """What a benchmark result depends on besides the code: versions, device, threads."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        device_name = torch.cuda.get_device_name(device)
+    else:
+        device_name = _cpu_model_name()
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "torch_version": torch.__version__,
+        "torch_cuda_version": torch.version.cuda,
+        "device": str(device),
+        "device_name": device_name,
+        "torch_num_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        # The native CPU path uses OpenMP, whose thread count torch's setting may not govern.
+        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
+    }
+
+
+def _l1_of_outputs(output: Any) -> torch.Tensor:
+    terms = []
+    for name in RENDERED_OUTPUTS:
+        rendered = getattr(output, name, None)
+        if rendered is not None and rendered.numel() > 0:  # features may have C = 0
+            terms.append(rendered.abs().mean())
+    if not terms:
+        raise ValueError("rasterize_fn returned none of " + ", ".join(RENDERED_OUTPUTS))
+    return torch.stack(terms).sum()
+
+
+def _timed_with_peak_memory(
+    fn: Callable[[], Any], warmup: int, iters: int, device: torch.device
+) -> tuple[TimingStats, Optional[int]]:
+    if device.type != "cuda":
+        return median_ms(fn, warmup, iters, device), None
+    torch.cuda.synchronize(device)
+    torch.cuda.reset_peak_memory_stats(device)
+    stats = median_ms(fn, warmup, iters, device)
+    return stats, int(torch.cuda.max_memory_allocated(device))
+
+
+def _time_cuda(fn: Callable[[], Any], iters: int, device: torch.device) -> list[float]:
+    times = []
+    with torch.cuda.device(device):
+        for _ in range(iters):
+            start = torch.cuda.Event(enable_timing=True)
+            end = torch.cuda.Event(enable_timing=True)
+            torch.cuda.synchronize(device)
+            start.record()
+            fn()
+            end.record()
+            end.synchronize()
+            times.append(float(start.elapsed_time(end)))
+    return times
+
+
+def _time_host(fn: Callable[[], Any], iters: int) -> list[float]:
+    times = []
+    for _ in range(iters):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
+
+
+def _quantile(sorted_values: list[float], q: float) -> float:
+    """Linear interpolation between closest ranks (numpy's default)."""
+    position = q * (len(sorted_values) - 1)
+    lower = int(position)
+    upper = min(lower + 1, len(sorted_values) - 1)
+    weight = position - lower
+    return sorted_values[lower] * (1.0 - weight) + sorted_values[upper] * weight
+
+
+def _cpu_model_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
