@@ -7,8 +7,8 @@
 namespace gs3lam {
 
 struct Camera {
-  Mat3 R;   // world-to-camera rotation (viewmat[:3, :3])
-  Vec3 t;   // world-to-camera translation (viewmat[:3, 3])
+  Mat3 R;  // world-to-camera rotation (viewmat[:3, :3])
+  Vec3 t;  // world-to-camera translation (viewmat[:3, 3])
   float fx, fy, cx, cy;
   int width, height;
   float near_plane, far_plane;

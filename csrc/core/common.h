@@ -15,14 +15,14 @@ namespace gs3lam {
 
 // Numerics shared by the native backends and gs3lam/rasterizer/reference.py.
 // Changing one of them is a change of the rendered image: change both places.
-constexpr float kEwaDilation = 0.3f;          // px^2 added to the 2D covariance diagonal
-constexpr float kSigmaExtent = 3.0f;          // Gaussians are cut at 3 sigma (Mahalanobis)
+constexpr float kEwaDilation = 0.3f;  // px^2 added to the 2D covariance diagonal
+constexpr float kSigmaExtent = 3.0f;  // Gaussians are cut at 3 sigma (Mahalanobis)
 constexpr float kMaxPowerCut = -0.5f * kSigmaExtent * kSigmaExtent;
-constexpr float kAlphaMax = 0.99f;            // alpha_i = min(0.99, o_i * G_i)
-constexpr float kAlphaMin = 1.0f / 255.0f;    // contributions below are skipped
-constexpr float kTransmittanceMin = 1e-4f;    // a pixel stops before T falls below this
-constexpr float kFrustumMargin = 0.15f;       // x/z, y/z clamp: image extent + 15 % per side
-constexpr int kTileSize = 16;                 // tiles of 16 x 16 pixels
+constexpr float kAlphaMax = 0.99f;          // alpha_i = min(0.99, o_i * G_i)
+constexpr float kAlphaMin = 1.0f / 255.0f;  // contributions below are skipped
+constexpr float kTransmittanceMin = 1e-4f;  // a pixel stops before T falls below this
+constexpr float kFrustumMargin = 0.15f;     // x/z, y/z clamp: image extent + 15 % per side
+constexpr int kTileSize = 16;               // tiles of 16 x 16 pixels
 
 struct Vec2 {
   float x, y;
@@ -32,9 +32,15 @@ struct Vec3 {
   float x, y, z;
 };
 
-GS3LAM_HD Vec3 operator+(Vec3 a, Vec3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
-GS3LAM_HD Vec3 operator*(float s, Vec3 a) { return {s * a.x, s * a.y, s * a.z}; }
-GS3LAM_HD float dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+GS3LAM_HD Vec3 operator+(Vec3 a, Vec3 b) {
+  return {a.x + b.x, a.y + b.y, a.z + b.z};
+}
+GS3LAM_HD Vec3 operator*(float s, Vec3 a) {
+  return {s * a.x, s * a.y, s * a.z};
+}
+GS3LAM_HD float dot(Vec3 a, Vec3 b) {
+  return a.x * b.x + a.y * b.y + a.z * b.z;
+}
 
 // Row-major 3x3 matrix; m[r][c].
 struct Mat3 {
@@ -82,6 +88,8 @@ GS3LAM_HD Mat3 zero_mat3() {
   return Z;
 }
 
-GS3LAM_HD float clampf(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
+GS3LAM_HD float clampf(float v, float lo, float hi) {
+  return v < lo ? lo : (v > hi ? hi : v);
+}
 
 }  // namespace gs3lam

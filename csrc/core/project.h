@@ -16,10 +16,10 @@
 namespace gs3lam {
 
 struct ProjectedGaussian {
-  Vec2 mean2d;   // pixel coordinates
-  Sym2 conic;    // inverse 2D covariance
-  float depth;   // camera-space z
-  int radius;    // pixels; 0 means culled
+  Vec2 mean2d;  // pixel coordinates
+  Sym2 conic;   // inverse 2D covariance
+  float depth;  // camera-space z
+  int radius;   // pixels; 0 means culled
 };
 
 GS3LAM_HD Mat3 quat_to_rotmat(float w, float x, float y, float z) {
@@ -85,8 +85,9 @@ GS3LAM_HD Sym2 project_covariance(const Mat23& T, const Sym3& S) {
   return out;
 }
 
-GS3LAM_HD ProjectedGaussian project_gaussian(const Camera& cam, const float* mean, const float* quat,
-                                             const float* scale, bool isotropic) {
+GS3LAM_HD ProjectedGaussian project_gaussian(const Camera& cam, const float* mean,
+                                             const float* quat, const float* scale,
+                                             bool isotropic) {
   ProjectedGaussian g;
   g.radius = 0;
   g.mean2d = {0.0f, 0.0f};
@@ -140,9 +141,9 @@ struct ProjectionInputGradient {
 
 // VJP of project_gaussian for a Gaussian that was not culled.
 GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, const float* mean,
-                                                           const float* quat, const float* scale,
-                                                           bool isotropic,
-                                                           const ProjectedGradient& up) {
+                                                            const float* quat, const float* scale,
+                                                            bool isotropic,
+                                                            const ProjectedGradient& up) {
   ProjectionInputGradient out;
   const Vec3 m{mean[0], mean[1], mean[2]};
   const Vec3 p = mul(cam.R, m) + cam.t;
@@ -157,8 +158,8 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   if (isotropic) {
     S = covariance_3d(quat, scale, true);
   } else {
-    inv_norm = 1.0f / sqrtf(quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] +
-                            quat[3] * quat[3]);
+    inv_norm =
+        1.0f / sqrtf(quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]);
     for (int i = 0; i < 4; ++i) qn[i] = quat[i] * inv_norm;
     Rq = quat_to_rotmat(qn[0], qn[1], qn[2], qn[3]);
     S = covariance_3d(quat, scale, false);
@@ -200,9 +201,11 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   float dJ[2][3];
   for (int r = 0; r < 2; ++r)
     for (int c = 0; c < 3; ++c)
-      dJ[r][c] = dT.m[r][0] * cam.R.m[c][0] + dT.m[r][1] * cam.R.m[c][1] + dT.m[r][2] * cam.R.m[c][2];
+      dJ[r][c] =
+          dT.m[r][0] * cam.R.m[c][0] + dT.m[r][1] * cam.R.m[c][1] + dT.m[r][2] * cam.R.m[c][2];
   for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) out.viewmat_R.m[r][c] = J.m[0][r] * dT.m[0][c] + J.m[1][r] * dT.m[1][c];
+    for (int c = 0; c < 3; ++c)
+      out.viewmat_R.m[r][c] = J.m[0][r] * dT.m[0][c] + J.m[1][r] * dT.m[1][c];
 
   // J(p) -> dL/dp; only J00, J02, J11, J12 depend on p. The clamp cuts the
   // x (y) dependence of J02 (J12) outside the widened frustum.
@@ -252,7 +255,8 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
     for (int c = 0; c < 3; ++c) M.m[r][c] = Rq.m[r][c] * scale[c];
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c)
-      dM.m[r][c] = 2.0f * (dS.m[r][0] * M.m[0][c] + dS.m[r][1] * M.m[1][c] + dS.m[r][2] * M.m[2][c]);
+      dM.m[r][c] =
+          2.0f * (dS.m[r][0] * M.m[0][c] + dS.m[r][1] * M.m[1][c] + dS.m[r][2] * M.m[2][c]);
   Mat3 dR;
   for (int c = 0; c < 3; ++c) {
     out.scale[c] = dM.m[0][c] * Rq.m[0][c] + dM.m[1][c] * Rq.m[1][c] + dM.m[2][c] * Rq.m[2][c];
@@ -261,7 +265,8 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   const float w = qn[0], x = qn[1], y = qn[2], z = qn[3];
   const float (*g)[3] = dR.m;
   float dq[4];
-  dq[0] = 2.f * (-z * g[0][1] + y * g[0][2] + z * g[1][0] - x * g[1][2] - y * g[2][0] + x * g[2][1]);
+  dq[0] =
+      2.f * (-z * g[0][1] + y * g[0][2] + z * g[1][0] - x * g[1][2] - y * g[2][0] + x * g[2][1]);
   dq[1] = 2.f * (y * g[0][1] + z * g[0][2] + y * g[1][0] - 2.f * x * g[1][1] - w * g[1][2] +
                  z * g[2][0] + w * g[2][1] - 2.f * x * g[2][2]);
   dq[2] = 2.f * (-2.f * y * g[0][0] + x * g[0][1] + w * g[0][2] + x * g[1][0] + z * g[1][2] -

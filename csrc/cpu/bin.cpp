@@ -1,8 +1,9 @@
+#include "../core/bin.h"
+
 #include <algorithm>
 #include <stdexcept>
 #include <vector>
 
-#include "../core/bin.h"
 #include "parallel.h"
 #include "stages.h"
 

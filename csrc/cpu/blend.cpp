@@ -1,6 +1,7 @@
+#include "../core/blend.h"
+
 #include <vector>
 
-#include "../core/blend.h"
 #include "tile_walk.h"
 
 namespace gs3lam::cpu {
@@ -19,8 +20,8 @@ struct ForwardScratch {
 // One tile, Gaussians outer and pixels inner: each Gaussian's data is read once
 // per tile. Per row, alphas are computed for all 16 pixels at once (vectorised)
 // and bit masks then visit only active, contributing pixels.
-GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in, const BlendOutputs& out,
-                                   int64_t tile, ForwardScratch& s) {
+GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
+                                   const BlendOutputs& out, int64_t tile, ForwardScratch& s) {
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
@@ -84,7 +85,8 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in, con
 
 }  // namespace
 
-void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out, int num_threads) {
+void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out,
+                   int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
 #pragma omp parallel num_threads(num_threads)
   {

@@ -1,7 +1,8 @@
+#include "../core/blend_backward.h"
+
 #include <algorithm>
 #include <vector>
 
-#include "../core/blend_backward.h"
 #include "parallel.h"
 #include "tile_walk.h"
 
@@ -49,7 +50,8 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
       g[3] = up.depth[pix];
       for (int c = 0; c < C; ++c) g[4 + c] = up.features[C * pix + c];
       s.T[p] = s.T_final[p] = transmittance[pix];
-      const float bg_dot = g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
+      const float bg_dot =
+          g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
       // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
       s.alpha_minus_bg[p] = up.alpha[pix] - bg_dot;
       for (int c = 0; c < 3; ++c) s.background[c] += static_cast<double>(s.T_final[p]) * g[c];
@@ -130,14 +132,15 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
 // schedule, so the sums are deterministic); the buffers are reduced in thread
 // order at the end. No atomics in the hot loop.
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,
-                    const int32_t* n_contrib, const BlendGradients& up, const BlendInputGradients& out,
-                    int num_threads) {
+                    const int32_t* n_contrib, const BlendGradients& up,
+                    const BlendInputGradients& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const int stride = kSlotChannels + n_ch;
   const double per_thread = static_cast<double>(std::max<int64_t>(n, 1)) * stride * sizeof(float);
-  const int threads = std::max(1, std::min(num_threads, static_cast<int>(kBufferBudgetBytes / per_thread)));
+  const int threads =
+      std::max(1, std::min(num_threads, static_cast<int>(kBufferBudgetBytes / per_thread)));
   std::vector<float> buffers(static_cast<size_t>(threads) * n * stride, 0.0f);
   std::vector<double> bg_partial(static_cast<size_t>(threads) * 3, 0.0);
 
@@ -171,7 +174,8 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     out.opacities[i] = s[kSlotOpacity];
     for (int c = 0; c < 3; ++c) out.colors[3 * i + c] = s[kSlotChannels + c];
     out.depths[i] = s[kSlotChannels + 3];
-    for (int c = 0; c < C; ++c) out.features[static_cast<int64_t>(C) * i + c] = s[kSlotChannels + 4 + c];
+    for (int c = 0; c < C; ++c)
+      out.features[static_cast<int64_t>(C) * i + c] = s[kSlotChannels + 4 + c];
   }
   for (int c = 0; c < 3; ++c) {
     double sum = 0.0;

@@ -7,7 +7,8 @@
 namespace gs3lam::cpu {
 
 void project_backward(const GaussianInputs& g, const Camera& cam, const int32_t* radii,
-                      const ProjectGradients& up, const ProjectInputGradients& out, int num_threads) {
+                      const ProjectGradients& up, const ProjectInputGradients& out,
+                      int num_threads) {
   const int scale_dim = g.isotropic ? 1 : 3;
   // Per-thread partial pose gradients, summed in thread order afterwards so the
   // result does not depend on timing (static schedule).

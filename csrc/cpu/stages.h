@@ -18,11 +18,11 @@ struct GaussianInputs {
 };
 
 struct ProjectOutputs {
-  float* means2d;         // [N, 2] pixels
-  float* conics;          // [N, 3] inverse 2D covariance (a, b, c)
-  float* depths;          // [N] camera z
-  int32_t* radii;         // [N] pixels, 0 = culled
-  int32_t* tiles_touched; // [N]
+  float* means2d;          // [N, 2] pixels
+  float* conics;           // [N, 3] inverse 2D covariance (a, b, c)
+  float* depths;           // [N] camera z
+  int32_t* radii;          // [N] pixels, 0 = culled
+  int32_t* tiles_touched;  // [N]
 };
 
 void project_forward(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
@@ -43,7 +43,8 @@ struct ProjectInputGradients {
 };
 
 void project_backward(const GaussianInputs& g, const Camera& cam, const int32_t* radii,
-                      const ProjectGradients& up, const ProjectInputGradients& out, int num_threads);
+                      const ProjectGradients& up, const ProjectInputGradients& out,
+                      int num_threads);
 
 // Per-tile front-to-back lists: counting sort by tile (in Gaussian order),
 // then by depth within each tile, ties by Gaussian index.
@@ -78,9 +79,10 @@ struct BlendOutputs {
   int32_t* n_contrib;    // [H, W] entries of the tile list up to the last contributor
 };
 
-void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out, int num_threads);
+void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out,
+                   int num_threads);
 
-struct BlendGradients {  // upstream, dL/d(output)
+struct BlendGradients {   // upstream, dL/d(output)
   const float* color;     // [H, W, 3]
   const float* features;  // [H, W, C]
   const float* depth;     // [H, W]
@@ -98,7 +100,7 @@ struct BlendInputGradients {
 };
 
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,
-                    const int32_t* n_contrib, const BlendGradients& up, const BlendInputGradients& out,
-                    int num_threads);
+                    const int32_t* n_contrib, const BlendGradients& up,
+                    const BlendInputGradients& out, int num_threads);
 
 }  // namespace gs3lam::cpu

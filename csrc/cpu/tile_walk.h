@@ -32,7 +32,8 @@ struct TileBox {
 };
 
 inline TileBox tile_box(const Camera& cam, int64_t tile) {
-  const int tx = static_cast<int>(tile % cam.tiles_x()), ty = static_cast<int>(tile / cam.tiles_x());
+  const int tx = static_cast<int>(tile % cam.tiles_x()),
+            ty = static_cast<int>(tile / cam.tiles_x());
   TileBox b;
   b.x0 = tx * kTileSize;
   b.y0 = ty * kTileSize;
@@ -90,7 +91,9 @@ inline int lowest_bit(uint32_t m) {
 }
 
 // Channels blended with the same weights: color (3), depth (1), features (C).
-inline int blend_channels(const BlendInputs& in) { return 4 + in.n_features; }
+inline int blend_channels(const BlendInputs& in) {
+  return 4 + in.n_features;
+}
 
 inline void gather_channels(const BlendInputs& in, int32_t g, float* vals) {
   vals[0] = in.colors[3 * g];

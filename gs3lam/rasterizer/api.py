@@ -93,7 +93,9 @@ def rasterize(
     near, far = check_clip_planes(near, far)
     check_camera(viewmat, K)
 
-    cam = stages.Camera(viewmat.detach().contiguous(), K.detach().contiguous(), width, height, near, far)
+    cam = stages.Camera(
+        viewmat.detach().contiguous(), K.detach().contiguous(), width, height, near, far
+    )
     color, feats, depth, alpha, radii = RasterizeGaussians.apply(
         means.contiguous(),
         quats.contiguous(),

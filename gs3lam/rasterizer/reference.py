@@ -75,9 +75,9 @@ def project_reference(
     ry = torch.clamp(p[:, 1] * rz, -(cy + FRUSTUM_MARGIN * height) / fy,
                      (height - 1 - cy + FRUSTUM_MARGIN * height) / fy)  # fmt: skip
     zero = torch.zeros_like(rz)
-    J = torch.stack(
-        [fx * rz, zero, -fx * rx * rz, zero, fy * rz, -fy * ry * rz], dim=-1
-    ).reshape(-1, 2, 3)
+    J = torch.stack([fx * rz, zero, -fx * rx * rz, zero, fy * rz, -fy * ry * rz], dim=-1).reshape(
+        -1, 2, 3
+    )
     T = J @ R
     cov2 = T @ cov3 @ T.transpose(1, 2)
     a = cov2[:, 0, 0] + EWA_DILATION
