@@ -32,7 +32,9 @@ else()
   message(WARNING "OpenMP not found: the CPU rasterizer will run on one thread")
 endif()
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-  target_compile_options(_C PRIVATE -O3 -fno-trapping-math -ffp-contract=off -Wall -Wextra -Wno-unused-parameter)
+  target_compile_options(
+    _C PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-O3 -fno-trapping-math -ffp-contract=off -Wall -Wextra
+               -Wno-unused-parameter>)
 endif()
 
 include(cmake/cuda.cmake)

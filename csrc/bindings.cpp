@@ -15,6 +15,10 @@
 
 namespace py = pybind11;
 using gs3lam::Camera;
+
+#ifdef GS3LAM_WITH_CUDA
+void bind_cuda(py::module_& m);  // cuda/bindings_cuda.cpp
+#endif
 using Ptr = std::uintptr_t;
 
 namespace {
@@ -62,6 +66,9 @@ PYBIND11_MODULE(_C, m) {
   m.attr("tile_size") = gs3lam::kTileSize;
 
   const auto nogil = py::call_guard<py::gil_scoped_release>();
+#ifdef GS3LAM_WITH_CUDA
+  bind_cuda(m);
+#endif
 
   m.def(
       "project_forward_cpu",
@@ -72,7 +79,7 @@ PYBIND11_MODULE(_C, m) {
                                             as<const float>(scales), isotropic};
         const gs3lam::cpu::ProjectOutputs out{as<float>(means2d), as<float>(conics),
                                               as<float>(depths), as<int32_t>(radii),
-                                              as<int32_t>(tiles_touched)};
+                                              as<int64_t>(tiles_touched)};
         gs3lam::cpu::project_forward(
             g, host_camera(viewmat, K, width, height, near_plane, far_plane), out, num_threads);
       },

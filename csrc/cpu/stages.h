@@ -22,7 +22,7 @@ struct ProjectOutputs {
   float* conics;           // [N, 3] inverse 2D covariance (a, b, c)
   float* depths;           // [N] camera z
   int32_t* radii;          // [N] pixels, 0 = culled
-  int32_t* tiles_touched;  // [N]
+  int64_t* tiles_touched;  // [N]
 };
 
 void project_forward(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from gs3lam.rasterizer import stages
+from gs3lam.rasterizer._native import check_cuda_device
 from gs3lam.rasterizer.function import RasterizeGaussians
 from gs3lam.rasterizer.validation import (
     check_camera,
@@ -91,7 +92,12 @@ def rasterize(
     K = check_tensor("K", K, (3, 3), device=device)
     width, height = check_image_size(width, height)
     near, far = check_clip_planes(near, far)
-    check_camera(viewmat, K)
+    if viewmat.is_cuda:
+        # Checked on the device and reported with the intersection count, so
+        # validation costs no extra host sync (stages.bin_gaussians).
+        check_cuda_device(viewmat.device.index)
+    else:
+        check_camera(viewmat, K)
 
     cam = stages.Camera(
         viewmat.detach().contiguous(), K.detach().contiguous(), width, height, near, far

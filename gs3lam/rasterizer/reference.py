@@ -119,7 +119,11 @@ def rasterize_reference(
     n, dev, dt = means.shape[0], means.device, means.dtype
     quats = check_tensor("quats", quats, (n, 4), device=dev, dtypes=(dt,))
     scales = check_tensor("scales", scales, (n, None), device=dev, dtypes=(dt,))
-    opacities = check_tensor("opacities", opacities.reshape(-1), (n,), device=dev, dtypes=(dt,))
+    if scales.shape[1] not in (1, 3):
+        raise ValueError(f"scales must have shape [{n}, 3] or [{n}, 1], got {list(scales.shape)}")
+    if isinstance(opacities, torch.Tensor):
+        opacities = opacities.reshape(-1)
+    opacities = check_tensor("opacities", opacities, (n,), device=dev, dtypes=(dt,))
     colors = check_tensor("colors", colors, (n, 3), device=dev, dtypes=(dt,))
     features = means.new_zeros(n, 0) if features is None else features
     features = check_tensor("features", features, (n, None), device=dev, dtypes=(dt,))

@@ -31,7 +31,10 @@ class Projection:
     conics: torch.Tensor  # [N, 3] inverse 2D covariance (a, b, c)
     depths: torch.Tensor  # [N] camera z
     radii: torch.Tensor  # [N] int32, 0 = culled
-    tiles_touched: torch.Tensor  # [N] int32
+    tiles_touched: torch.Tensor  # [N] int64
+    # CUDA only: [1] int32 written by the projection kernel, bit 0 set when
+    # viewmat is unusable, bit 1 when K is; read with the intersection count.
+    camera_status: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -57,17 +60,18 @@ def _threads() -> int:
     return max(1, torch.get_num_threads())
 
 
-def _require_cpu(t: torch.Tensor) -> None:
-    if t.device.type != "cpu":
-        raise NotImplementedError(
-            f"this build of gs3lam has no {t.device.type} backend (built: {native().backends()})"
-        )
+def _launch(stage: str, like: torch.Tensor, *args: object) -> None:
+    """Calls ``<stage>_cuda(device, stream, *args)`` or ``<stage>_cpu(*args, threads)``."""
+    if like.device.type == "cuda":
+        fn = getattr(native(), stage + "_cuda")
+        fn(like.device.index, torch.cuda.current_stream(like.device).cuda_stream, *args)
+    else:
+        getattr(native(), stage + "_cpu")(*args, _threads())
 
 
 def project(
     means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, cam: Camera
 ) -> Projection:
-    _require_cpu(means)
     n = means.shape[0]
     kw = {"device": means.device}
     out = Projection(
@@ -75,14 +79,18 @@ def project(
         conics=torch.empty(n, 3, dtype=torch.float32, **kw),
         depths=torch.empty(n, dtype=torch.float32, **kw),
         radii=torch.empty(n, dtype=torch.int32, **kw),
-        tiles_touched=torch.empty(n, dtype=torch.int32, **kw),
+        tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
+        camera_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
     )
-    native().project_forward_cpu(
+    args = (
         n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1,
         _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
-        _ptr(out.tiles_touched), _threads(),
+        _ptr(out.tiles_touched),
     )  # fmt: skip
+    if means.is_cuda:
+        args = (*args, _ptr(out.camera_status))
+    _launch("project_forward", means, *args)
     return out
 
 
@@ -92,7 +100,9 @@ def num_tiles(width: int, height: int) -> int:
 
 
 def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
-    n_isect = int(proj.tiles_touched.sum(dtype=torch.int64))
+    if proj.means2d.is_cuda:
+        return _bin_gaussians_cuda(proj, cam)
+    n_isect = int(proj.tiles_touched.sum())
     kw = {"device": proj.means2d.device}
     bins = TileBins(
         sorted_ids=torch.empty(n_isect, dtype=torch.int32, **kw),
@@ -104,6 +114,45 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
         _threads(),
     )  # fmt: skip
     return bins
+
+
+CAMERA_STATUS_ERRORS = {
+    1: "viewmat has non-finite entries or its last row is not [0, 0, 0, 1]",
+    2: "K must be a finite pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
+}
+
+
+def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
+    """Prefix sum, key emission, radix sort and tile ranges on the GPU.
+
+    The intersection count and the camera status come back in one transfer:
+    the only host sync of a forward call.
+    """
+    c, dev = native(), proj.means2d.device
+    n = proj.means2d.shape[0]
+    stream = torch.cuda.current_stream(dev).cuda_stream
+    offsets = torch.empty(n, dtype=torch.int64, device=dev)
+    scan_temp = torch.empty(max(1, c.scan_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
+    c.scan_tiles_cuda(
+        dev.index, stream, n, _ptr(proj.tiles_touched), _ptr(offsets), _ptr(scan_temp),
+        scan_temp.numel(),
+    )  # fmt: skip
+    total = offsets[-1:] if n > 0 else offsets.new_zeros(1)
+    n_isect, status = torch.cat([total, proj.camera_status.to(torch.int64)]).tolist()
+    for bit, message in CAMERA_STATUS_ERRORS.items():
+        if status & bit:
+            raise ValueError(message)
+    sort_temp_bytes = c.sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
+    keys = torch.empty(2, n_isect, dtype=torch.int64, device=dev)
+    ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
+    sort_temp = torch.empty(max(1, sort_temp_bytes), dtype=torch.uint8, device=dev)
+    starts = torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, device=dev)
+    c.bin_gaussians_cuda(
+        dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.depths), _ptr(proj.radii),
+        _ptr(offsets), cam.width, cam.height, n_isect, _ptr(keys[0]), _ptr(keys[1]),
+        _ptr(ids[0]), _ptr(ids[1]), _ptr(sort_temp), sort_temp_bytes, _ptr(starts),
+    )  # fmt: skip
+    return TileBins(sorted_ids=ids[1], tile_starts=starts)
 
 
 def blend(
@@ -124,12 +173,13 @@ def blend(
         transmittance=torch.empty(h, w, dtype=torch.float32, **kw),
         n_contrib=torch.empty(h, w, dtype=torch.int32, **kw),
     )
-    native().blend_forward_cpu(
+    _launch(
+        "blend_forward", colors,
         w, h, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
         _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts),
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
-        _ptr(out.n_contrib), _threads(),
+        _ptr(out.n_contrib),
     )  # fmt: skip
     return out
 
@@ -162,23 +212,26 @@ def blend_backward(
 ) -> BlendGrads:
     n, c = colors.shape[0], features.shape[1]
     kw = {"device": colors.device, "dtype": torch.float32}
+    # CUDA accumulates with atomics into zeroed buffers; the CPU writes every entry.
+    alloc = torch.zeros if colors.is_cuda else torch.empty
     out = BlendGrads(
-        means2d=torch.empty(n, 2, **kw),
-        conics=torch.empty(n, 3, **kw),
-        depths=torch.empty(n, **kw),
-        opacities=torch.empty(n, **kw),
-        colors=torch.empty(n, 3, **kw),
-        features=torch.empty(n, c, **kw),
-        background=torch.empty(3, **kw),
+        means2d=alloc(n, 2, **kw),
+        conics=alloc(n, 3, **kw),
+        depths=alloc(n, **kw),
+        opacities=alloc(n, **kw),
+        colors=alloc(n, 3, **kw),
+        features=alloc(n, c, **kw),
+        background=alloc(3, **kw),
     )
-    native().blend_backward_cpu(
-        cam.width, cam.height, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),
+    size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
+    _launch(
+        "blend_backward", colors,
+        *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),
         _ptr(proj.radii), _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(transmittance),
         _ptr(n_contrib), _ptr(grad_color), _ptr(grad_features), _ptr(grad_depth),
         _ptr(grad_alpha), _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths),
         _ptr(out.opacities), _ptr(out.colors), _ptr(out.features), _ptr(out.background),
-        _threads(),
     )  # fmt: skip
     return out
 
@@ -204,12 +257,14 @@ def project_backward(
         means=torch.empty_like(means),
         quats=torch.empty_like(quats),
         scales=torch.empty_like(scales),
-        viewmat=torch.empty(4, 4, **kw),
+        # CUDA adds per-block partial sums; the CPU writes it whole.
+        viewmat=torch.zeros(4, 4, **kw),
     )
-    native().project_backward_cpu(
+    _launch(
+        "project_backward", means,
         means.shape[0], _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1,
         _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
         _ptr(proj.radii), _ptr(grads.means2d), _ptr(grads.conics), _ptr(grads.depths),
-        _ptr(out.means), _ptr(out.quats), _ptr(out.scales), _ptr(out.viewmat), _threads(),
+        _ptr(out.means), _ptr(out.quats), _ptr(out.scales), _ptr(out.viewmat),
     )  # fmt: skip
     return out

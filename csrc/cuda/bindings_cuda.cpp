@@ -1,0 +1,168 @@
+// pybind11 entry points of the CUDA stages (compiled only with the CUDA
+// backend). Same raw-pointer style as the CPU ones, plus the torch stream as
+// an integer and the device index the inputs live on.
+#include <cuda_runtime.h>
+#include <pybind11/pybind11.h>
+
+#include <cstdint>
+#include <string>
+
+#include "stages.h"
+
+namespace py = pybind11;
+using Ptr = std::uintptr_t;
+
+namespace {
+
+template <typename T>
+T* as(Ptr p) {
+  return reinterpret_cast<T*>(p);
+}
+
+cudaStream_t as_stream(Ptr s) {
+  return reinterpret_cast<cudaStream_t>(s);
+}
+
+// Runs on the inputs' device and restores the caller's current device.
+class DeviceGuard {
+ public:
+  explicit DeviceGuard(int device) {
+    cudaGetDevice(&previous_);
+    if (device != previous_) cudaSetDevice(device);
+  }
+  ~DeviceGuard() { cudaSetDevice(previous_); }
+
+ private:
+  int previous_ = 0;
+};
+
+gs3lam::cuda::DeviceCamera device_camera(Ptr viewmat, Ptr K, int width, int height,
+                                         float near_plane, float far_plane) {
+  return {as<const float>(viewmat), as<const float>(K), width, height, near_plane, far_plane};
+}
+
+gs3lam::cpu::BlendInputs blend_inputs(Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
+                                      Ptr colors, Ptr features, int n_features, Ptr background,
+                                      Ptr sorted_ids, Ptr tile_starts) {
+  return {as<const float>(means2d),      as<const float>(conics),
+          as<const float>(depths),       as<const int32_t>(radii),
+          as<const float>(opacities),    as<const float>(colors),
+          as<const float>(features),     n_features,
+          as<const float>(background),   as<const int32_t>(sorted_ids),
+          as<const int64_t>(tile_starts)};
+}
+
+}  // namespace
+
+void bind_cuda(py::module_& m) {
+  namespace cu = gs3lam::cuda;
+  const auto nogil = py::call_guard<py::gil_scoped_release>();
+
+  m.def("cuda_architectures", []() { return std::string(GS3LAM_CUDA_ARCHITECTURES); });
+
+  m.def(
+      "project_forward_cuda",
+      [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
+         Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d,
+         Ptr conics, Ptr depths, Ptr radii, Ptr tiles_touched, Ptr status) {
+        DeviceGuard guard(device);
+        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                            as<const float>(scales), isotropic};
+        const gs3lam::cpu::ProjectOutputs out{as<float>(means2d), as<float>(conics),
+                                              as<float>(depths), as<int32_t>(radii),
+                                              as<int64_t>(tiles_touched)};
+        cu::project_forward(g, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
+                            as<int32_t>(status), as_stream(stream));
+      },
+      nogil);
+
+  m.def("scan_temp_bytes_cuda", [](int64_t n) { return cu::scan_temp_bytes(n); });
+  m.def(
+      "scan_tiles_cuda",
+      [](int device, Ptr stream, int64_t n, Ptr tiles_touched, Ptr offsets, Ptr temp,
+         size_t temp_bytes) {
+        DeviceGuard guard(device);
+        cu::scan_tiles(n, as<const int64_t>(tiles_touched), as<int64_t>(offsets), as<void>(temp),
+                       temp_bytes, as_stream(stream));
+      },
+      nogil);
+
+  m.def("sort_temp_bytes_cuda", [](int64_t n_isect, int width, int height) {
+    return cu::sort_temp_bytes(n_isect, width, height);
+  });
+  m.def(
+      "bin_gaussians_cuda",
+      [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr depths, Ptr radii, Ptr offsets,
+         int width, int height, int64_t n_isect, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr ids_sorted,
+         Ptr temp, size_t temp_bytes, Ptr tile_starts) {
+        DeviceGuard guard(device);
+        const cudaStream_t s = as_stream(stream);
+        cu::emit_keys(n, as<const float>(means2d), as<const float>(depths),
+                      as<const int32_t>(radii), as<const int64_t>(offsets), width, height,
+                      as<uint64_t>(keys), as<int32_t>(ids), s);
+        cu::sort_keys(n_isect, width, height, as<const uint64_t>(keys), as<uint64_t>(keys_sorted),
+                      as<const int32_t>(ids), as<int32_t>(ids_sorted), as<void>(temp), temp_bytes,
+                      s);
+        cu::tile_starts(n_isect, width, height, as<const uint64_t>(keys_sorted),
+                        as<int64_t>(tile_starts), s);
+      },
+      nogil);
+
+  m.def(
+      "blend_forward_cuda",
+      [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
+         Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
+         Ptr sorted_ids, Ptr tile_starts, Ptr out_color, Ptr out_features, Ptr out_depth,
+         Ptr out_transmittance, Ptr out_n_contrib) {
+        DeviceGuard guard(device);
+        const gs3lam::cpu::BlendOutputs out{as<float>(out_color), as<float>(out_features),
+                                            as<float>(out_depth), as<float>(out_transmittance),
+                                            as<int32_t>(out_n_contrib)};
+        cu::blend_forward(width, height,
+                          blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
+                                       n_features, background, sorted_ids, tile_starts),
+                          out, as_stream(stream));
+      },
+      nogil);
+
+  m.def(
+      "blend_backward_cuda",
+      [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
+         Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
+         Ptr sorted_ids, Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color,
+         Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
+         Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background) {
+        DeviceGuard guard(device);
+        const gs3lam::cpu::BlendGradients up{as<const float>(up_color),
+                                             as<const float>(up_features),
+                                             as<const float>(up_depth), as<const float>(up_alpha)};
+        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),   as<float>(d_conics),
+                                                   as<float>(d_depths),    as<float>(d_opacities),
+                                                   as<float>(d_colors),    as<float>(d_features),
+                                                   as<float>(d_background)};
+        cu::blend_backward(width, height,
+                           blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
+                                        n_features, background, sorted_ids, tile_starts),
+                           as<const float>(transmittance), as<const int32_t>(n_contrib), up, out,
+                           as_stream(stream));
+      },
+      nogil);
+
+  m.def(
+      "project_backward_cuda",
+      [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
+         Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane, Ptr radii,
+         Ptr up_means2d, Ptr up_conics, Ptr up_depths, Ptr d_means, Ptr d_quats, Ptr d_scales,
+         Ptr d_viewmat) {
+        DeviceGuard guard(device);
+        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                            as<const float>(scales), isotropic};
+        const gs3lam::cpu::ProjectGradients up{
+            as<const float>(up_means2d), as<const float>(up_conics), as<const float>(up_depths)};
+        const gs3lam::cpu::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
+                                                     as<float>(d_scales), as<float>(d_viewmat)};
+        cu::project_backward(g, device_camera(viewmat, K, width, height, near_plane, far_plane),
+                             as<const int32_t>(radii), up, out, as_stream(stream));
+      },
+      nogil);
+}

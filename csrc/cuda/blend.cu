@@ -1,0 +1,85 @@
+#include "../core/blend.h"
+#include "blend_common.cuh"
+#include "check.cuh"
+
+namespace gs3lam::cuda {
+
+namespace {
+
+// One block per tile, one thread per pixel; the tile's Gaussians are staged
+// in shared memory batch by batch and every thread walks them front to back.
+template <int NC>
+__global__ void __launch_bounds__(kBlockPixels)
+    blend_forward_kernel(int width, int height, BlendInputs in, BlendOutputs out, int f_offset,
+                         int f_count, bool write_base) {
+  constexpr int kBatch = batch_size<NC>();
+  __shared__ Batch<NC> batch;
+  const PixelOfTile pix = pixel_of_block(width, height);
+  const int64_t start = in.tile_starts[pix.tile], end = in.tile_starts[pix.tile + 1];
+  const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
+
+  float T = 1.0f;
+  float acc[4 + NC];
+#pragma unroll
+  for (int c = 0; c < 4 + NC; ++c) acc[c] = 0.0f;
+  int32_t last = 0;
+  bool done = !pix.inside;
+
+  for (int64_t first = start; first < end; first += kBatch) {
+    // Also the barrier before the batch is overwritten.
+    if (__syncthreads_count(done) == kBlockPixels) break;
+    const int count = static_cast<int>(min(static_cast<int64_t>(kBatch), end - first));
+    if (threadIdx.x < count)
+      stage_gaussian<NC>(in, first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
+    __syncthreads();
+    for (int k = 0; k < count && !done; ++k) {
+      const float2 xy = batch.xy[k];
+      const float3 cn = batch.conic[k];
+      const float alpha = gaussian_alpha(batch.opacity[k], gaussian_power(Sym2{cn.x, cn.y, cn.z},
+                                                                          px - xy.x, py - xy.y))
+                              .alpha;
+      if (alpha == 0.0f) continue;
+      const float next_T = T * (1.0f - alpha);
+      if (next_T < kTransmittanceMin) {
+        done = true;
+        break;
+      }
+      const float w = alpha * T;
+#pragma unroll
+      for (int c = 0; c < 4 + NC; ++c) acc[c] += w * batch.ch[k][c];
+      T = next_T;
+      last = static_cast<int32_t>(first + k - start + 1);
+    }
+  }
+  if (!pix.inside) return;
+  const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
+  if (write_base) {
+    for (int c = 0; c < 3; ++c) out.color[3 * p + c] = acc[c] + T * in.background[c];
+    out.depth[p] = acc[3];
+    out.transmittance[p] = T;
+    out.n_contrib[p] = last;
+  }
+  float* f = out.features + static_cast<int64_t>(in.n_features) * p + f_offset;
+#pragma unroll
+  for (int c = 0; c < NC; ++c)
+    if (c < f_count) f[c] = acc[4 + c];
+}
+
+}  // namespace
+
+void blend_forward(int width, int height, const BlendInputs& in, const BlendOutputs& out,
+                   cudaStream_t stream) {
+  const int tiles = ((width + kTileSize - 1) / kTileSize) * ((height + kTileSize - 1) / kTileSize);
+  const int C = in.n_features;
+  // Channel passes; the first also writes colour, depth and transmittance.
+  for (int f_offset = 0; f_offset == 0 || f_offset < C; f_offset += kMaxChannelsPerPass) {
+    const int f_count = C - f_offset < kMaxChannelsPerPass ? C - f_offset : kMaxChannelsPerPass;
+    dispatch_channels(f_count, [&](auto nc) {
+      blend_forward_kernel<decltype(nc)::value><<<tiles, kBlockPixels, 0, stream>>>(
+          width, height, in, out, f_offset, f_count, f_offset == 0);
+    });
+    check_launch("blending");
+  }
+}
+
+}  // namespace gs3lam::cuda

@@ -1,0 +1,115 @@
+#include "../core/bin.h"
+#include "../core/project.h"
+#include "check.cuh"
+#include "stages.h"
+
+namespace gs3lam::cuda {
+
+namespace {
+
+constexpr int kThreads = 256;
+
+__device__ Camera load_camera(const DeviceCamera& c) {
+  return make_camera(c.viewmat, c.K, c.width, c.height, c.near_plane, c.far_plane);
+}
+
+__device__ bool camera_usable(const DeviceCamera& c) {
+  bool ok = true;
+  for (int i = 0; i < 16; ++i) ok = ok && isfinite(c.viewmat[i]);
+  for (int i = 0; i < 9; ++i) ok = ok && isfinite(c.K[i]);
+  ok = ok && c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f &&
+       c.viewmat[15] == 1.f;
+  ok = ok && c.K[0] > 0.f && c.K[4] > 0.f && c.K[1] == 0.f && c.K[6] == 0.f && c.K[7] == 0.f &&
+       c.K[8] == 1.f;
+  return ok;
+}
+
+__global__ void project_forward_kernel(GaussianInputs g, DeviceCamera dcam, ProjectOutputs out,
+                                       int32_t* status) {
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i == 0) status[0] = camera_usable(dcam) ? 0 : 1;
+  if (i >= g.n) return;
+  const Camera cam = load_camera(dcam);
+  const int scale_dim = g.isotropic ? 1 : 3;
+  const ProjectedGaussian p = project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i,
+                                               g.scales + scale_dim * i, g.isotropic);
+  out.means2d[2 * i] = p.mean2d.x;
+  out.means2d[2 * i + 1] = p.mean2d.y;
+  out.conics[3 * i] = p.conic.a;
+  out.conics[3 * i + 1] = p.conic.b;
+  out.conics[3 * i + 2] = p.conic.c;
+  out.depths[i] = p.depth;
+  out.radii[i] = p.radius;
+  out.tiles_touched[i] = tile_rect(cam, p.mean2d, p.radius).count();
+}
+
+// Per-Gaussian input gradients, and the pose gradient reduced in the block
+// (warp shuffles, then shared memory) before one atomicAdd per entry.
+__global__ void project_backward_kernel(GaussianInputs g, DeviceCamera dcam, const int32_t* radii,
+                                        ProjectGradients up, ProjectInputGradients out) {
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  float pose[12];
+  for (int k = 0; k < 12; ++k) pose[k] = 0.f;
+  if (i < g.n) {
+    const int scale_dim = g.isotropic ? 1 : 3;
+    float* d_mean = out.means + 3 * i;
+    float* d_quat = out.quats + 4 * i;
+    float* d_scale = out.scales + scale_dim * i;
+    if (radii[i] <= 0) {
+      for (int k = 0; k < 3; ++k) d_mean[k] = 0.f;
+      for (int k = 0; k < 4; ++k) d_quat[k] = 0.f;
+      for (int k = 0; k < scale_dim; ++k) d_scale[k] = 0.f;
+    } else {
+      const Camera cam = load_camera(dcam);
+      ProjectedGradient pg;
+      pg.mean2d = {up.means2d[2 * i], up.means2d[2 * i + 1]};
+      pg.conic = {up.conics[3 * i], up.conics[3 * i + 1], up.conics[3 * i + 2]};
+      pg.depth = up.depths[i];
+      const ProjectionInputGradient r = project_gaussian_backward(
+          cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, g.isotropic, pg);
+      d_mean[0] = r.mean.x;
+      d_mean[1] = r.mean.y;
+      d_mean[2] = r.mean.z;
+      for (int k = 0; k < 4; ++k) d_quat[k] = r.quat[k];
+      for (int k = 0; k < scale_dim; ++k) d_scale[k] = r.scale[k];
+      const float t[3] = {r.viewmat_t.x, r.viewmat_t.y, r.viewmat_t.z};
+      for (int row = 0; row < 3; ++row) {
+        for (int col = 0; col < 3; ++col) pose[row * 4 + col] = r.viewmat_R.m[row][col];
+        pose[row * 4 + 3] = t[row];
+      }
+    }
+  }
+  __shared__ float partial[kThreads / 32][12];
+  const int lane = threadIdx.x % 32, warp = threadIdx.x / 32;
+  for (int k = 0; k < 12; ++k) {
+    const float s = warp_sum(pose[k]);
+    if (lane == 0) partial[warp][k] = s;
+  }
+  __syncthreads();
+  if (threadIdx.x < 12) {
+    float s = 0.f;
+    for (int w = 0; w < kThreads / 32; ++w) s += partial[w][threadIdx.x];
+    atomicAdd(out.viewmat + threadIdx.x, s);
+  }
+}
+
+}  // namespace
+
+void project_forward(const GaussianInputs& g, const DeviceCamera& cam, const ProjectOutputs& out,
+                     int32_t* status, cudaStream_t stream) {
+  // At least one block, so the camera status is written even for N = 0.
+  const int blocks = g.n > 0 ? blocks_for(g.n, kThreads) : 1;
+  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, cam, out, status);
+  check_launch("projection");
+}
+
+void project_backward(const GaussianInputs& g, const DeviceCamera& cam, const int32_t* radii,
+                      const ProjectGradients& up, const ProjectInputGradients& out,
+                      cudaStream_t stream) {
+  if (g.n == 0) return;
+  project_backward_kernel<<<blocks_for(g.n, kThreads), kThreads, 0, stream>>>(g, cam, radii, up,
+                                                                              out);
+  check_launch("projection backward");
+}
+
+}  // namespace gs3lam::cuda

@@ -1,0 +1,71 @@
+// CUDA implementations of the rasterizer stages: the same arithmetic as
+// csrc/cpu (csrc/core), scheduled as kernels. Every pointer is device memory
+// allocated by the caller (torch); every launch goes to `stream`.
+#pragma once
+
+#include <cuda_runtime.h>
+
+#include <cstdint>
+
+#include "../cpu/stages.h"  // the stage input/output structs are shared
+
+namespace gs3lam::cuda {
+
+using cpu::BlendGradients;
+using cpu::BlendInputGradients;
+using cpu::BlendInputs;
+using cpu::BlendOutputs;
+using cpu::GaussianInputs;
+using cpu::ProjectGradients;
+using cpu::ProjectInputGradients;
+using cpu::ProjectOutputs;
+
+// The camera is read on the device from viewmat [4, 4] and K [3, 3], so no
+// host copy (and no sync) is needed. `status` [1] receives 1 when the camera
+// is unusable (non-finite, bad last row, non-positive focal lengths).
+struct DeviceCamera {
+  const float* viewmat;
+  const float* K;
+  int width, height;
+  float near_plane, far_plane;
+};
+
+void project_forward(const GaussianInputs& g, const DeviceCamera& cam, const ProjectOutputs& out,
+                     int32_t* status, cudaStream_t stream);
+
+// Inclusive prefix sum of tiles_touched into offsets [N]; offsets[N-1] is the
+// intersection count. temp: scratch of scan_temp_bytes(n) bytes.
+size_t scan_temp_bytes(int64_t n);
+void scan_tiles(int64_t n, const int64_t* tiles_touched, int64_t* offsets, void* temp,
+                size_t temp_bytes, cudaStream_t stream);
+
+// Keys (tile id << 32 | depth bits) and Gaussian ids for every intersection.
+void emit_keys(int64_t n, const float* means2d, const float* depths, const int32_t* radii,
+               const int64_t* offsets, int width, int height, uint64_t* keys, int32_t* ids,
+               cudaStream_t stream);
+
+// Stable radix sort of (key, id) pairs on the used bits only.
+int sort_end_bit(int width, int height);
+size_t sort_temp_bytes(int64_t n_isect, int width, int height);
+void sort_keys(int64_t n_isect, int width, int height, const uint64_t* keys_in, uint64_t* keys_out,
+               const int32_t* ids_in, int32_t* ids_out, void* temp, size_t temp_bytes,
+               cudaStream_t stream);
+
+// tile_starts [n_tiles + 1] from sorted keys.
+void tile_starts(int64_t n_isect, int width, int height, const uint64_t* sorted_keys,
+                 int64_t* tile_starts, cudaStream_t stream);
+
+void blend_forward(int width, int height, const BlendInputs& in, const BlendOutputs& out,
+                   cudaStream_t stream);
+
+// Gradient outputs must be zeroed by the caller (atomics accumulate into them).
+void blend_backward(int width, int height, const BlendInputs& in, const float* transmittance,
+                    const int32_t* n_contrib, const BlendGradients& up,
+                    const BlendInputGradients& out, cudaStream_t stream);
+
+// out.viewmat must be zeroed by the caller (per-block partial sums are added).
+void project_backward(const GaussianInputs& g, const DeviceCamera& cam, const int32_t* radii,
+                      const ProjectGradients& up, const ProjectInputGradients& out,
+                      cudaStream_t stream);
+
+}  // namespace gs3lam::cuda
