@@ -24,8 +24,10 @@ struct AlphaSample {
 GS3LAM_HD AlphaSample gaussian_alpha(float opacity, float power) {
   // Written as nested selects (no fminf, no &&) so GCC if-converts the row loop.
   const bool inside = power >= kMaxPowerCut;  // false for NaN
+  // power <= 0 for a positive definite conic; rounding can push it a hair above.
+  const float exponent = power < 0.0f ? power : 0.0f;
   AlphaSample s;
-  s.gauss = exp_approx(inside ? power : kMaxPowerCut);
+  s.gauss = exp_approx(inside ? exponent : kMaxPowerCut);
   const float weighted = opacity * s.gauss;
   const float alpha = weighted < kAlphaMax ? weighted : kAlphaMax;
   const float kept = alpha >= kAlphaMin ? alpha : 0.0f;

@@ -1,7 +1,7 @@
 // exp(x) for the Gaussian falloff, written with plain float arithmetic so the
 // CPU compiler can vectorise it across a row of pixels (libm's expf is a call
-// it cannot vectorise). Relative error below 2e-7 on [-87, 88]; the rasterizer
-// only uses x in [-4.5, ~0].
+// it cannot vectorise). Requires x in [-87, 88] (the rasterizer passes
+// [-4.5, 0]); relative error below 2e-7 there.
 #pragma once
 
 #include <cstring>
@@ -11,7 +11,6 @@
 namespace gs3lam {
 
 GS3LAM_HD float exp_approx(float x) {
-  x = clampf(x, -87.0f, 88.0f);
   // x = n ln2 + r, |r| <= ln2 / 2; n rounded with the 1.5 * 2^23 trick.
   const float kRound = 12582912.0f;
   const float n = (x * 1.44269504088896341f + kRound) - kRound;

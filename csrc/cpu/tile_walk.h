@@ -6,6 +6,10 @@
 #include <cmath>
 #include <cstdint>
 
+#if defined(__SSE__) || defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
 #include "../core/blend.h"
 #include "../core/camera.h"
 #include "stages.h"
@@ -63,6 +67,21 @@ inline uint32_t column_mask(const LocalRange& l) {
   return l.lx0 >= l.lx1 ? 0u : ((1u << l.lx1) - 1u) & ~((1u << l.lx0) - 1u);
 }
 
+// Bit lx set where v[lx] > 0, for the 16 floats of a tile row.
+inline uint32_t positive_mask(const float* v) {
+#if defined(__SSE__) || defined(__x86_64__)
+  const __m128 zero = _mm_setzero_ps();
+  uint32_t mask = 0u;
+  for (int i = 0; i < kTileSize; i += 4)
+    mask |= static_cast<uint32_t>(_mm_movemask_ps(_mm_cmpgt_ps(_mm_loadu_ps(v + i), zero))) << i;
+  return mask;
+#else
+  uint32_t mask = 0u;
+  for (int lx = 0; lx < kTileSize; ++lx) mask |= static_cast<uint32_t>(v[lx] > 0.0f) << lx;
+  return mask;
+#endif
+}
+
 // Alpha (0 = skipped) and exp(power) of one Gaussian at the 16 pixel centres
 // of a tile row, evaluated branch-free so the loop vectorises; returns the bit
 // mask of pixels with alpha > 0.
@@ -75,9 +94,7 @@ inline uint32_t row_alphas(const TileBox& b, float u, float dy, Sym2 conic, floa
     alpha[lx] = s.alpha;
     gauss[lx] = s.gauss;
   }
-  uint32_t mask = 0u;
-  for (int lx = 0; lx < kTileSize; ++lx) mask |= static_cast<uint32_t>(alpha[lx] > 0.0f) << lx;
-  return mask;
+  return positive_mask(alpha);
 }
 
 inline int lowest_bit(uint32_t m) {

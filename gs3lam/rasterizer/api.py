@@ -11,6 +11,7 @@ from gs3lam.rasterizer._native import check_cuda_device
 from gs3lam.rasterizer.function import RasterizeGaussians
 from gs3lam.rasterizer.validation import (
     check_camera,
+    check_device,
     check_clip_planes,
     check_image_size,
     check_tensor,
@@ -73,7 +74,7 @@ def rasterize(
             non-finite camera or an invalid size.
     """
     means = check_tensor("means", means, (None, 3))
-    n, device = means.shape[0], means.device
+    n, device = means.shape[0], check_device("means", means)
     quats = check_tensor("quats", quats, (n, 4), device=device)
     scales = check_tensor("scales", scales, (n, None), device=device)
     if scales.shape[1] not in (1, 3):

@@ -7,6 +7,7 @@ native code runs, so bad input can never crash the interpreter.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 
 import torch
@@ -37,14 +38,26 @@ def check_tensor(
 
 
 def check_image_size(width: object, height: object) -> tuple[int, int]:
+    sizes = []
     for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ValueError(f"{name} must be an int, got {type(v).__name__}")
-        if v <= 0:
-            raise ValueError(f"{name} must be positive, got {v}")
-        if v > 1 << 15:
-            raise ValueError(f"{name} must be at most {1 << 15} pixels, got {v}")
-    return int(width), int(height)  # type: ignore[arg-type]
+        try:
+            if isinstance(v, bool):
+                raise TypeError
+            size = operator.index(v)  # int, numpy integers, 0-d integer tensors
+        except TypeError:
+            raise ValueError(f"{name} must be an int, got {type(v).__name__}") from None
+        if size <= 0:
+            raise ValueError(f"{name} must be positive, got {size}")
+        if size > 1 << 15:
+            raise ValueError(f"{name} must be at most {1 << 15} pixels, got {size}")
+        sizes.append(size)
+    return sizes[0], sizes[1]
+
+
+def check_device(name: str, t: torch.Tensor) -> torch.device:
+    if t.device.type not in ("cpu", "cuda"):
+        raise ValueError(f"{name} is on {t.device}: gs3lam renders CPU or CUDA tensors")
+    return t.device
 
 
 def check_clip_planes(near: object, far: object) -> tuple[float, float]:

@@ -1,0 +1,225 @@
+"""CUDA backend against the CPU backend and the float64 reference (marked `cuda`).
+
+Same tolerances and the same discontinuity masks as the CPU tests: forward
+max |error| <= 1e-5 (depth relative to the depth scale) on pixels away from the
+renderer's edges, gradients with relative L2 error <= 1e-3 with upstream
+gradients zeroed on risky pixels. Run on a GPU machine with: pytest -m cuda
+"""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+
+import gs3lam
+from gs3lam.rasterizer._native import backends
+from gs3lam.rasterizer.api import RasterOutput
+
+from .cases import CASES, MAX_RISKY_FRACTION, prepared
+from .margins import analyse
+from .scenes import (
+    DIFF_INPUTS,
+    gradients,
+    native,
+    random_scene,
+    random_upstream,
+    reference,
+    render,
+    single_tile_crowd,
+    with_features,
+)
+
+pytestmark = [
+    pytest.mark.cuda,
+    pytest.mark.skipif(
+        not torch.cuda.is_available() or "cuda" not in backends(),
+        reason="needs an NVIDIA GPU and a gs3lam build with the CUDA backend",
+    ),
+]
+
+FWD_TOL = 1e-5
+GRAD_TOL = 1e-3
+
+
+def on_cuda(device: str = "cuda"):
+    """rasterize() on `device`, taking and returning CPU tensors (autograd flows through)."""
+
+    def fn(means, quats, scales, opacities, colors, viewmat, K, width, height, **kw):
+        moved = {k: (v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in kw.items()}
+        out = gs3lam.rasterize(
+            *(t.to(device) for t in (means, quats, scales, opacities, colors, viewmat, K)),
+            width, height, **moved,
+        )  # fmt: skip
+        return RasterOutput(
+            color=out.color.cpu(), features=out.features.cpu(), depth=out.depth.cpu(),
+            alpha=out.alpha.cpu(), radii=out.radii.cpu(),
+        )  # fmt: skip
+
+    return fn
+
+
+cuda_native = on_cuda()
+
+
+def forward_errors(out_a, out_b, keep: torch.Tensor, z_max: float) -> dict[str, float]:
+    errs = {}
+    for k in ("color", "features", "alpha", "depth"):
+        a, b = getattr(out_a, k).double(), getattr(out_b, k).double()
+        if a.shape[-1] == 0:
+            continue
+        e = (a - b)[keep].abs().max() if keep.any() else torch.tensor(0.0)
+        errs[k] = float(e) / (z_max if k == "depth" else 1.0)
+    return errs
+
+
+def rel_l2(a: torch.Tensor, b: torch.Tensor) -> float:
+    denom = b.double().norm()
+    return float((a.double() - b.double()).norm() / denom) if denom > 0 else float(a.norm())
+
+
+@functools.cache
+def analysed(name: str):
+    scene, m = prepared(name)
+    assert m.risky_fraction <= MAX_RISKY_FRACTION, m.summary()
+    return scene, m
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_forward_matches_reference_and_cpu(name):
+    scene, m = analysed(name)
+    keep = ~m.risky
+    out_g = render(scene, cuda_native)
+    for other in (render(scene, reference, torch.float64), render(scene, native)):
+        errs = forward_errors(out_g, other, keep, m.z_max)
+        assert all(e <= FWD_TOL for e in errs.values()), f"{errs}; {m.summary()}"
+    assert torch.equal(out_g.radii, render(scene, native).radii)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_gradients_match_reference_and_cpu(name):
+    scene, m = analysed(name)
+    up = random_upstream(scene, 7, ~m.risky)
+    g_g = gradients(scene, cuda_native, torch.float32, up)
+    g_r = gradients(scene, reference, torch.float64, up)
+    g_c = gradients(scene, native, torch.float32, up)
+    for k in DIFF_INPUTS:
+        if k == "quats" and scene.isotropic:
+            assert torch.count_nonzero(g_g[k]) == 0
+            continue
+        assert rel_l2(g_g[k], g_r[k]) <= GRAD_TOL, (k, rel_l2(g_g[k], g_r[k]), m.summary())
+        assert rel_l2(g_g[k], g_c[k]) <= GRAD_TOL, (k, rel_l2(g_g[k], g_c[k]))
+
+
+def compare_cuda_cpu(scene, fwd_only: bool = False):
+    """CUDA vs CPU on an arbitrary scene, masked by its own margins."""
+    m = analyse(scene)
+    keep = ~m.risky
+    errs = forward_errors(render(scene, cuda_native), render(scene, native), keep, m.z_max)
+    assert all(e <= FWD_TOL for e in errs.values()), errs
+    if fwd_only:
+        return
+    up = random_upstream(scene, 3, keep)
+    g_g = gradients(scene, cuda_native, torch.float32, up)
+    g_c = gradients(scene, native, torch.float32, up)
+    for k in DIFF_INPUTS:
+        if g_c[k] is None:
+            continue
+        assert rel_l2(g_g[k], g_c[k]) <= GRAD_TOL, (k, rel_l2(g_g[k], g_c[k]))
+
+
+@pytest.mark.parametrize("c", [0, 1, 16, 64, 200])
+def test_feature_channel_counts(c):
+    compare_cuda_cpu(with_features(random_scene(300, seed=11, isotropic=False), c, seed=c))
+
+
+@pytest.mark.parametrize("size", [(1, 1), (1, 999), (999, 1), (37, 23)])
+def test_odd_image_sizes(size):
+    w, h = size
+    compare_cuda_cpu(random_scene(200, seed=5, isotropic=True, width=w, height=h))
+
+
+def test_crowded_tile():
+    compare_cuda_cpu(single_tile_crowd(6000, seed=1))
+
+
+def test_empty_scene_and_background():
+    scene = random_scene(0, seed=0, isotropic=True)
+    out = render(scene, cuda_native)
+    assert torch.equal(out.color, scene.background.expand_as(out.color))
+    assert torch.count_nonzero(out.alpha) == 0
+    up = random_upstream(scene, 1)
+    g = gradients(scene, cuda_native, torch.float32, up)
+    expected = up["color"].sum(dim=(0, 1))  # T = 1 everywhere
+    assert torch.allclose(g["background"], expected, rtol=1e-5)
+
+
+def test_forward_is_deterministic():
+    scene = single_tile_crowd(6000, seed=2)
+    a, b = render(scene, cuda_native), render(scene, cuda_native)
+    for k in ("color", "features", "depth", "alpha", "radii"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+
+
+def test_non_default_stream():
+    scene = random_scene(400, seed=3, isotropic=False)
+    ref = render(scene, cuda_native)
+    stream = torch.cuda.Stream()
+    with torch.cuda.stream(stream):
+        leaves = {k: v.cuda() for k, v in scene.leaves(torch.float32).items()}
+        out = gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], leaves["viewmat"], scene.K.cuda(), scene.width, scene.height,
+            features=leaves["features"], background=leaves["background"],
+        )  # fmt: skip
+    stream.synchronize()
+    assert torch.equal(out.color.cpu(), ref.color)
+
+
+@pytest.mark.skipif(torch.cuda.device_count() < 2, reason="needs two GPUs")
+def test_second_device():
+    scene = random_scene(300, seed=4, isotropic=True)
+    out = render(scene, on_cuda("cuda:1"))
+    errs = forward_errors(out, render(scene, native), ~analyse(scene).risky, 1.0)
+    assert all(e <= FWD_TOL * 10 for e in errs.values()), errs
+
+
+def test_bad_camera_is_reported_on_cuda():
+    scene = random_scene(50, seed=0, isotropic=True)
+    leaves = {k: v.cuda() for k, v in scene.leaves(torch.float32).items()}
+    bad = leaves["viewmat"].clone()
+    bad[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="viewmat"):
+        gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], bad, scene.K.cuda(), scene.width, scene.height,
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="K"):
+        gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], leaves["viewmat"], -scene.K.cuda(), scene.width, scene.height,
+        )  # fmt: skip
+
+
+def test_memory_stays_flat_over_10000_calls():
+    scene = random_scene(500, seed=6, isotropic=False)
+    leaves = {k: v.cuda().requires_grad_() for k, v in scene.leaves(torch.float32).items()}
+    K = scene.K.cuda()
+
+    def step():
+        out = gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], leaves["viewmat"], K, scene.width, scene.height,
+            features=leaves["features"], background=leaves["background"],
+        )  # fmt: skip
+        (out.color.sum() + out.depth.sum() + out.features.sum() + out.alpha.sum()).backward()
+
+    for _ in range(20):
+        step()
+    torch.cuda.synchronize()
+    before = torch.cuda.memory_allocated()
+    for _ in range(10_000):
+        step()
+    torch.cuda.synchronize()
+    assert torch.cuda.memory_allocated() - before <= 1024 * 1024
