@@ -11,8 +11,8 @@ from gs3lam.rasterizer._native import check_cuda_device
 from gs3lam.rasterizer.function import RasterizeGaussians
 from gs3lam.rasterizer.validation import (
     check_camera,
-    check_device,
     check_clip_planes,
+    check_device,
     check_image_size,
     check_tensor,
 )
