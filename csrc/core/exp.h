@@ -1,6 +1,7 @@
-// exp(x) for the Gaussian falloff, written with plain float arithmetic so the
-// CPU compiler can vectorise it across a row of pixels (libm's expf is a call
-// it cannot vectorise). Requires x in [-87, 88] (the rasterizer passes
+// exp(x) for the Gaussian falloff. On the CPU it is plain float arithmetic so
+// the compiler can vectorise it across a row of pixels (libm's expf is a call
+// it cannot vectorise); on the GPU it is the hardware exponential. Requires x in [-87, 88] (the
+// rasterizer passes
 // [-4.5, 0]); relative error below 2e-7 there.
 #pragma once
 
@@ -11,6 +12,9 @@
 namespace gs3lam {
 
 GS3LAM_HD float exp_approx(float x) {
+#if defined(__CUDA_ARCH__)
+  return __expf(x);  // the GPU's special-function unit: one instruction, ~2 ulp
+#else
   // x = n ln2 + r, |r| <= ln2 / 2; n rounded with the 1.5 * 2^23 trick.
   const float kRound = 12582912.0f;
   const float n = (x * 1.44269504088896341f + kRound) - kRound;
@@ -30,6 +34,7 @@ GS3LAM_HD float exp_approx(float x) {
   float scale;
   std::memcpy(&scale, &bits, sizeof(scale));
   return p * scale;
+#endif
 }
 
 }  // namespace gs3lam

@@ -1,6 +1,5 @@
 #include "../core/bin.h"
 
-#include <algorithm>
 #include <stdexcept>
 #include <vector>
 
@@ -9,22 +8,48 @@
 
 namespace gs3lam::cpu {
 
+namespace {
+
+// Visible Gaussians ordered front to back, equal depths by index: a stable
+// LSD radix sort of the 32 depth bits (8 bits per pass), starting from index
+// order.
+std::vector<int32_t> visible_by_depth(int64_t n, const float* depths, const int32_t* radii) {
+  std::vector<int32_t> ids, tmp;
+  ids.reserve(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i)
+    if (radii[i] > 0) ids.push_back(static_cast<int32_t>(i));
+  tmp.resize(ids.size());
+  for (int shift = 0; shift < 32; shift += 8) {
+    size_t count[257] = {0};
+    for (const int32_t i : ids) ++count[((depth_key_bits(depths[i]) >> shift) & 0xffu) + 1];
+    for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
+    for (const int32_t i : ids) tmp[count[(depth_key_bits(depths[i]) >> shift) & 0xffu]++] = i;
+    ids.swap(tmp);
+  }
+  return ids;
+}
+
+}  // namespace
+
+// One depth sort of the Gaussians, then a counting sort by tile that keeps
+// that order: every tile list comes out front to back. Threads own contiguous
+// chunks of the depth order (static schedule) and write after lower threads,
+// so the result does not depend on timing.
 void bin_gaussians(int64_t n, const float* means2d, const float* depths, const int32_t* radii,
                    const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
-  // Counting sort by tile. Each thread owns a contiguous chunk of Gaussians
-  // (static schedule) and writes its entries after those of lower threads, so
-  // every tile list comes out in Gaussian order, independent of timing.
+  const std::vector<int32_t> order = visible_by_depth(n, depths, radii);
+  const int64_t n_visible = static_cast<int64_t>(order.size());
   std::vector<int64_t> counts(static_cast<size_t>(num_threads) * n_tiles, 0);
-  auto rect_of = [&](int64_t i) {
+  auto rect_of = [&](int32_t i) {
     return tile_rect(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, radii[i]);
   };
 #pragma omp parallel num_threads(num_threads)
   {
     int64_t* mine = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < n; ++i) {
-      const TileRect r = rect_of(i);
+    for (int64_t k = 0; k < n_visible; ++k) {
+      const TileRect r = rect_of(order[k]);
       for (int ty = r.y0; ty <= r.y1; ++ty)
         for (int tx = r.x0; tx <= r.x1; ++tx) ++mine[ty * cam.tiles_x() + tx];
     }
@@ -45,21 +70,11 @@ void bin_gaussians(int64_t n, const float* means2d, const float* depths, const i
   {
     int64_t* cursor = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < n; ++i) {
+    for (int64_t k = 0; k < n_visible; ++k) {
+      const int32_t i = order[k];
       const TileRect r = rect_of(i);
       for (int ty = r.y0; ty <= r.y1; ++ty)
-        for (int tx = r.x0; tx <= r.x1; ++tx)
-          out.sorted_ids[cursor[ty * cam.tiles_x() + tx]++] = static_cast<int32_t>(i);
-    }
-    // Front to back within each tile; equal depths keep Gaussian order.
-#pragma omp for schedule(dynamic, 4)
-    for (int64_t t = 0; t < n_tiles; ++t) {
-      int32_t* begin = out.sorted_ids + out.tile_starts[t];
-      int32_t* end = out.sorted_ids + out.tile_starts[t + 1];
-      std::sort(begin, end, [depths](int32_t a, int32_t b) {
-        const uint32_t ka = depth_key_bits(depths[a]), kb = depth_key_bits(depths[b]);
-        return ka < kb || (ka == kb && a < b);
-      });
+        for (int tx = r.x0; tx <= r.x1; ++tx) out.sorted_ids[cursor[ty * cam.tiles_x() + tx]++] = i;
     }
   }
 }
