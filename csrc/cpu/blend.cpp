@@ -39,7 +39,7 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
     const float u = in.means2d[2 * g], v = in.means2d[2 * g + 1];
     const Sym2 conic{in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]};
     const float opacity = in.opacities[g];
-    const LocalRange l = gaussian_range(b, u, v, in.radii[g]);
+    const LocalRange l = gaussian_range(b, u, v, in.radii[g], conic);
     const uint32_t span = column_mask(l);
     bool gathered = false;
     for (int ly = l.ly0; ly < l.ly1; ++ly) {

@@ -75,7 +75,7 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     const float u = in.means2d[2 * gid], v = in.means2d[2 * gid + 1];
     const Sym2 conic{in.conics[3 * gid], in.conics[3 * gid + 1], in.conics[3 * gid + 2]};
     const float opacity = in.opacities[gid];
-    const LocalRange l = gaussian_range(b, u, v, in.radii[gid]);
+    const LocalRange l = gaussian_range(b, u, v, in.radii[gid], conic);
     const uint32_t span = column_mask(l);
     bool touched = false;
     float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;

@@ -46,19 +46,29 @@ inline TileBox tile_box(const Camera& cam, int64_t tile) {
   return b;
 }
 
-// Pixels of the tile within `radius` of the mean per axis, as local
-// half-open ranges [lx0, lx1) x [ly0, ly1); empty when lx0 >= lx1.
+// Pixels of the tile that may lie inside the 3-sigma ellipse, as local
+// half-open ranges [lx0, lx1) x [ly0, ly1); empty when lx0 >= lx1. The ellipse
+// spans 3 sqrt(cov_xx) by 3 sqrt(cov_yy) around the mean (cov = conic^-1),
+// often much less than the radius of its major axis; a relative margin covers
+// float rounding, and the exact per-pixel test still decides.
 struct LocalRange {
   int lx0, lx1, ly0, ly1;
 };
 
-inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius) {
+inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius, Sym2 conic) {
+  const float det = conic.a * conic.c - conic.b * conic.b;
   const float r = static_cast<float>(radius);
+  float ex = r, ey = r;
+  if (det > 0.0f) {
+    const float margin = 1.0f + 1e-3f;
+    ex = std::min(r, kSigmaExtent * std::sqrt(conic.c / det) * margin + 1e-3f);
+    ey = std::min(r, kSigmaExtent * std::sqrt(conic.a / det) * margin + 1e-3f);
+  }
   LocalRange l;
-  l.lx0 = static_cast<int>(std::max(std::ceil(u - r) - b.x0, 0.0f));
-  l.lx1 = static_cast<int>(std::min(std::floor(u + r) - b.x0 + 1.0f, static_cast<float>(b.w)));
-  l.ly0 = static_cast<int>(std::max(std::ceil(v - r) - b.y0, 0.0f));
-  l.ly1 = static_cast<int>(std::min(std::floor(v + r) - b.y0 + 1.0f, static_cast<float>(b.h)));
+  l.lx0 = static_cast<int>(std::max(std::ceil(u - ex) - b.x0, 0.0f));
+  l.lx1 = static_cast<int>(std::min(std::floor(u + ex) - b.x0 + 1.0f, static_cast<float>(b.w)));
+  l.ly0 = static_cast<int>(std::max(std::ceil(v - ey) - b.y0, 0.0f));
+  l.ly1 = static_cast<int>(std::min(std::floor(v + ey) - b.y0 + 1.0f, static_cast<float>(b.h)));
   return l;
 }
 
