@@ -1,0 +1,65 @@
+"""What every RGB-D sequence provides to the SLAM system.
+
+A sequence is indexable (``len(seq)``, ``seq[i]``) and describes its camera and
+label map; frames are plain numpy arrays so loaders need no torch.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    index: int  # position in the sequence (0-based, after range/stride selection)
+    rgb: np.ndarray  # [H, W, 3] float32 in [0, 1]
+    depth: np.ndarray  # [H, W] float32 metres along the optical axis (z-depth); 0 = invalid
+    pose_c2w: np.ndarray | None  # [4, 4] float64 camera-to-world (OpenCV axes), if known
+    labels: np.ndarray | None = None  # [H, W] int64 class ids, if known
+    timestamp: float | None = None  # seconds, where the format has them
+
+
+class RGBDSequence(ABC):
+    """An RGB-D sequence with a fixed pinhole camera (OpenCV pixel-centre convention)."""
+
+    @property
+    @abstractmethod
+    def K(self) -> np.ndarray:  # noqa: N802 - the usual name of the intrinsics matrix
+        """[3, 3] float64 intrinsics of the (possibly resized) frames."""
+
+    @property
+    @abstractmethod
+    def width(self) -> int: ...
+
+    @property
+    @abstractmethod
+    def height(self) -> int: ...
+
+    @abstractmethod
+    def __len__(self) -> int: ...
+
+    @abstractmethod
+    def __getitem__(self, i: int) -> RGBDFrame: ...
+
+    @property
+    def class_names(self) -> list[str] | None:
+        """Names of the semantic classes by id, or None when the sequence has no labels."""
+        return None
+
+    @property
+    def class_colors(self) -> np.ndarray | None:
+        """[K, 3] uint8 display colours by class id, or None."""
+        return None
+
+    @property
+    def ignore_index(self) -> int | None:
+        """Label id that marks unlabelled pixels (excluded from losses and mIoU), if any."""
+        return None
+
+    @property
+    def num_classes(self) -> int:
+        names = self.class_names
+        return 0 if names is None else len(names)
