@@ -1,0 +1,12 @@
+# Replica (NICE-SLAM renders, 1200x680, depth scale 6553.5): the paper's main benchmark.
+# Per-scene files set data.root; or: gs3lam-run --config replica data.root=/path/to/office0
+data:
+  dataset: replica
+tracking:
+  iterations: 40  # supp. C.1
+expansion:
+  tau_unobs: 0.1  # synthetic data with exact depth (DESIGN §4)
+mapping:
+  iterations: 60  # supp. C.1
+  lckm_window: 24  # only used with keyframe_strategy: lckm
+  scene_radius_depth_ratio: 3

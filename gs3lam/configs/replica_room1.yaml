@@ -1,0 +1,3 @@
+inherit_from: replica
+data:
+  root: data/Replica/room1

@@ -1,0 +1,3 @@
+inherit_from: scannet
+data:
+  root: data/scannet/scene0207_00
