@@ -1,0 +1,125 @@
+"""gs3lam-run: run GS3LAM on a sequence described by a YAML config.
+
+gs3lam-run --config demo                       # the embedded demo scene
+gs3lam-run --config configs/replica.yaml data.root=/data/Replica/office0
+gs3lam-run --resume outputs/demo               # continue a killed run
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import sys
+from pathlib import Path
+
+from gs3lam.config import ConfigError, dump_config, load_config
+from gs3lam.datasets.factory import open_sequence
+from gs3lam.eval.run_eval import evaluate_run
+from gs3lam.io.checkpoint import load_checkpoint, save_checkpoint
+from gs3lam.io.run_outputs import write_map, write_metrics, write_trajectories
+from gs3lam.slam.system import Slam, resolve_device, seed_everything
+
+logger = logging.getLogger("gs3lam")
+
+MIN_FREE_BYTES = 200 * 1024 * 1024
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="gs3lam-run", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--config", help="YAML path or packaged config name (e.g. demo, replica)")
+    src.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    p.add_argument("overrides", nargs="*", help="config overrides key.sub=value")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="run.device")
+    p.add_argument("--output", metavar="DIR", help="run.output_dir")
+    p.add_argument("--seed", type=int, help="run.seed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def check_output_dir(run_dir: Path) -> None:
+    """Fails before any work when the folder cannot be written or the disk is nearly full."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"output folder {run_dir} is not writable: {exc}") from None
+    free = shutil.disk_usage(run_dir).free
+    if free < MIN_FREE_BYTES:
+        raise ValueError(f"only {free / 2**20:.0f} MiB free in {run_dir}; need at least 200 MiB")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        return run(args)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"gs3lam-run: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = list(args.overrides)
+    for key, value in (("run.device", args.device), ("run.output_dir", args.output),
+                       ("run.seed", args.seed)):  # fmt: skip
+        if value is not None:
+            overrides.append(f"{key}={value}")
+    if args.resume:
+        run_dir = Path(args.resume)
+        cfg = load_config(run_dir / "config.yaml", overrides)
+    else:
+        cfg = load_config(args.config, overrides)
+        run_dir = Path(cfg.run.output_dir)
+    check_output_dir(run_dir)
+    dump_config(cfg, run_dir / "config.yaml")
+    logging.getLogger("gs3lam").setLevel(cfg.run.log_level.upper())
+    seed_everything(cfg.run.seed)
+    device = resolve_device(cfg.run.device)
+    sequence = open_sequence(cfg.data)
+    slam = Slam(cfg, sequence, device)
+    ckpt_dir = run_dir / "checkpoint"
+    if args.resume:
+        slam.load_state_dict(load_checkpoint(ckpt_dir))
+        logger.info("resuming %s at frame %d of %d", run_dir, slam.state.next_frame, len(sequence))
+    logger.info("gs3lam: %d frames %dx%d on %s -> %s", len(sequence), sequence.width,
+                sequence.height, device, run_dir)  # fmt: skip
+
+    bar = None
+    if cfg.run.progress and not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(sequence), initial=slam.state.next_frame, unit="frame",
+                   dynamic_ncols=True)  # fmt: skip
+    every = cfg.run.checkpoint_every
+    while not slam.done():
+        log = slam.step()
+        if every > 0 and slam.state.next_frame % every == 0:
+            save_checkpoint(ckpt_dir, slam.state_dict())
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(track=f"{log.tracking_loss:.3g}", map=f"{log.mapping_loss:.3g}",
+                            gaussians=log.gaussians, s_per_frame=f"{log.seconds:.2f}")  # fmt: skip
+    if bar is not None:
+        bar.close()
+    save_checkpoint(ckpt_dir, slam.state_dict())
+    write_trajectories(slam, run_dir)
+    write_map(slam, run_dir)
+    if cfg.eval.enabled:
+        metrics = evaluate_run(slam, every=cfg.eval.every)
+        write_metrics(run_dir, metrics)
+        summary = {k: metrics[k] for k in ("ate_rmse_cm", "psnr_db", "depth_l1_cm",
+                   "miou_percent", "seconds_per_frame") if k in metrics}  # fmt: skip
+        logger.info("metrics: %s", {k: round(v, 3) for k, v in summary.items()})
+        if (run_dir / "traj_gt.tum").exists():
+            logger.info("check with evo: evo_ape tum %s %s -a", run_dir / "traj_gt.tum",
+                        run_dir / "traj_est.tum")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Evaluation: trajectory error, image and depth quality, semantic IoU."""

@@ -1,0 +1,1 @@
+"""Reading and writing run outputs: TUM trajectories, PLY maps, checkpoints."""

@@ -1,0 +1,73 @@
+"""Loss terms of tracking and mapping (paper §3.3-3.4, Eq. 9)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import torch
+import torch.nn.functional as F
+
+
+@functools.lru_cache(maxsize=8)
+def _gaussian_window(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
+    x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    window = (g[:, None] * g[None, :]).to(device=device, dtype=dtype)
+    return window.expand(channels, 1, size, size).contiguous()
+
+
+def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: float = 1.5):
+    """Mean SSIM of two [H, W, C] images in [0, 1] (Gaussian window, Wang et al. 2004)."""
+    a = img_a.permute(2, 0, 1)[None]
+    b = img_b.permute(2, 0, 1)[None]
+    c = a.shape[1]
+    w = _gaussian_window(window, sigma, c, str(a.device), a.dtype)
+    pad = window // 2
+    mu_a = F.conv2d(a, w, padding=pad, groups=c)
+    mu_b = F.conv2d(b, w, padding=pad, groups=c)
+    var_a = F.conv2d(a * a, w, padding=pad, groups=c) - mu_a**2
+    var_b = F.conv2d(b * b, w, padding=pad, groups=c) - mu_b**2
+    cov = F.conv2d(a * b, w, padding=pad, groups=c) - mu_a * mu_b
+    c1, c2 = 0.01**2, 0.03**2
+    num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
+    den = (mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2)
+    return (num / den).mean()
+
+
+def semantic_cross_entropy(
+    logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, ignore_index: int | None
+) -> torch.Tensor:
+    """Per-pixel cross-entropy divided by ln K, [H, W] (0 outside mask or on ignored labels).
+
+    logits [H, W, K], labels [H, W] int64, mask [H, W] bool.
+    """
+    k = logits.shape[-1]
+    keep = mask if ignore_index is None else mask & (labels != ignore_index)
+    ce = torch.zeros(labels.shape, dtype=logits.dtype, device=logits.device)
+    if keep.any():
+        ce[keep] = F.cross_entropy(logits[keep], labels[keep], reduction="none")
+    return ce / math.log(max(k, 2))
+
+
+def depth_adaptive_scale_regularization(
+    scales: torch.Tensor, weight_big: float, weight_small: float, band_sigmas: float = 2.0
+) -> torch.Tensor:
+    """DSR (Eq. 9): mean s of the scales above mu + 2 sigma, mean -log s below mu - 2 sigma.
+
+    scales: activated scales, [N, 1] or [N, 3]; mu and sigma over all of them.
+    """
+    s = scales.reshape(-1)
+    if s.numel() < 2:
+        return s.sum() * 0.0
+    with torch.no_grad():
+        mu, sigma = s.mean(), s.std()
+        big = s > mu + band_sigmas * sigma
+        small = s < mu - band_sigmas * sigma
+    loss = s.sum() * 0.0
+    if big.any():
+        loss = loss + weight_big * s[big].mean()
+    if small.any():
+        loss = loss + weight_small * (-torch.log(s[small])).mean()
+    return loss

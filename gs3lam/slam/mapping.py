@@ -1,0 +1,189 @@
+"""Mapping (paper §3.3): expansion of the SG-Field where the map does not yet
+explain the frame, then joint optimisation with RSKM or LCKM keyframes, the
+mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from gs3lam.slam.field import SGField, gaussians_from_pixels, make_optimizer
+from gs3lam.slam.frame import FrameTensors
+from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
+from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cross_entropy, ssim
+from gs3lam.slam.pose import invert_rigid
+from gs3lam.slam.render import SemanticDecoder, render_field
+
+
+@dataclass(frozen=True)
+class ExpansionSettings:
+    enabled: bool  # False: the map never grows after frame 0
+    use_unobserved_mask: bool  # False: the "w/o M_unobs" ablation (random valid pixels)
+    tau_unobs: float
+    depth_error_factor: float  # "geometry in front" when error > factor x median
+    random_fraction: float  # share of valid pixels expanded without M_unobs
+
+
+@dataclass(frozen=True)
+class MappingSettings:
+    iterations: int
+    lrs: dict[str, float]  # per SG-Field parameter and "decoder"
+    weight_color: float
+    ssim_weight: float  # lambda of Eq. 11
+    ssim_window: int
+    ssim_sigma: float
+    weight_depth: float
+    weight_semantic: float
+    dsr: bool
+    dsr_weight_big: float
+    dsr_weight_small: float
+    dsr_band_sigmas: float
+    keyframe_strategy: str  # "rskm" or "lckm"
+    t_opt: int
+    lckm_window: int
+    lckm_sample_pixels: int
+    prune_at: Sequence[int]  # mapping iterations at which to prune
+    prune_opacity: float
+    prune_big_scale: float  # x scene radius
+    prune_small_scale: float  # x scene radius
+
+
+@dataclass(frozen=True)
+class MappingResult:
+    first_loss: float
+    last_loss: float
+    pruned: int
+    seconds_per_iteration: float
+
+
+def unobserved_mask(
+    render_alpha: torch.Tensor,
+    render_depth: torch.Tensor,
+    depth: torch.Tensor,
+    tau_unobs: float,
+    depth_error_factor: float,
+) -> torch.Tensor:
+    """M_unobs (Eq. 8) restricted to valid depth: thin map, or geometry in front of the map.
+
+    (The authors' code omits the valid-depth test and creates Gaussians at the
+    camera centre in depth holes.)
+    """
+    valid = depth > 0
+    err = (render_depth - depth).abs()
+    median = err[valid].median() if valid.any() else err.new_zeros(())
+    in_front = (render_depth > depth) & (err > depth_error_factor * median)
+    return valid & ((render_alpha < tau_unobs) | in_front)
+
+
+def expand(
+    field: SGField,
+    frame: FrameTensors,
+    c2w: torch.Tensor,
+    s: ExpansionSettings,
+    generator: torch.Generator,
+) -> int:
+    """Adds one Gaussian per valid pixel of M_unobs at the tracked pose; returns the count."""
+    if not s.enabled:
+        return 0
+    if s.use_unobserved_mask:
+        viewmat = invert_rigid(c2w).to(torch.float32).to(field.device)
+        with torch.no_grad():
+            r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=False)
+            mask = unobserved_mask(r.alpha, r.depth, frame.depth, s.tau_unobs, s.depth_error_factor)
+    else:  # the paper's ablation: expand a random sample of the frame's pixels
+        draw = torch.rand(frame.depth.shape, generator=generator).to(frame.depth.device)
+        mask = (frame.depth > 0) & (draw < s.random_fraction)
+    if not mask.any():
+        return 0
+    new = gaussians_from_pixels(
+        frame.rgb, frame.depth, mask, frame.K, c2w.to(torch.float32).to(field.device),
+        field.params["features"].shape[1], field.isotropic, generator,
+    )  # fmt: skip
+    field.append(new)
+    return int(mask.sum())
+
+
+def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) -> int:
+    """Removes near-transparent Gaussians and those far too big or small for the scene."""
+    with torch.no_grad():
+        largest = field.scales().max(dim=1).values
+        smallest = field.scales().min(dim=1).values
+        keep = field.opacities() >= s.prune_opacity
+        keep &= largest <= s.prune_big_scale * scene_radius
+        keep &= smallest >= s.prune_small_scale * scene_radius
+    return field.keep(keep, optimizer)
+
+
+def mapping_loss(
+    field: SGField,
+    decoder: SemanticDecoder | None,
+    frame: FrameTensors,
+    c2w: torch.Tensor,
+    s: MappingSettings,
+    ignore_index: int | None,
+) -> torch.Tensor:
+    semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
+    viewmat = invert_rigid(c2w).to(torch.float32).to(field.device)
+    r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=semantics)
+    valid = frame.depth > 0
+    m = valid.to(r.color.dtype)
+    n_valid = m.sum().clamp(min=1.0)
+    l1 = ((r.color - frame.rgb).abs().mean(-1) * m).sum() / n_valid
+    color = (1 - s.ssim_weight) * l1 + s.ssim_weight * (
+        1 - ssim(r.color, frame.rgb, s.ssim_window, s.ssim_sigma)
+    )
+    loss = s.weight_color * color
+    loss = loss + s.weight_depth * ((r.depth - frame.depth).abs() * m).sum() / n_valid
+    if semantics:
+        ce = semantic_cross_entropy(decoder(r.features), frame.labels, valid, ignore_index)
+        loss = loss + s.weight_semantic * ce.sum() / n_valid
+    if s.dsr:
+        loss = loss + depth_adaptive_scale_regularization(
+            field.scales(), s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
+        )
+    return loss
+
+
+def map_frame(
+    field: SGField,
+    decoder: SemanticDecoder | None,
+    current: FrameTensors,
+    current_c2w: torch.Tensor,
+    keyframes: list[Keyframe],
+    s: MappingSettings,
+    iterations: int,
+    scene_radius: float,
+    generator: torch.Generator,
+    ignore_index: int | None = None,
+) -> MappingResult:
+    """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s."""
+    extra = {"decoder": decoder} if decoder is not None else {}
+    optimizer = make_optimizer(field, s.lrs, extra)
+    window = []
+    if s.keyframe_strategy == "lckm":
+        window = covisible_keyframes(
+            current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
+        )
+    pruned, first, last = 0, float("nan"), float("nan")
+    start = time.perf_counter()
+    for it in range(iterations):
+        if it in s.prune_at:
+            pruned += prune(field, optimizer, s, scene_radius)
+        if s.keyframe_strategy == "rskm":
+            choice = rskm_choice(it, s.t_opt, len(keyframes), generator)
+        else:
+            choice = lckm_choice(window, generator)
+        frame, c2w = (current, current_c2w) if choice < 0 else (
+            keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
+        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        value = float(loss.detach())
+        first = value if it == 0 else first
+        last = value
+    elapsed = time.perf_counter() - start
+    return MappingResult(first, last, pruned, elapsed / max(1, iterations))

@@ -1,0 +1,85 @@
+"""Camera poses: quaternion/translation parameters, matrices and motion prediction.
+
+Poses are camera-to-world (c2w) 4x4 matrices in OpenCV axes unless a name says
+otherwise; the rasterizer takes the world-to-camera inverse (``viewmat``).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
+    """[..., 4] (w, x, y, z), any norm -> [..., 3, 3]; differentiable."""
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+
+
+def rotmat_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """[3, 3] rotation -> [4] unit (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    R = R.to(torch.float64)
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    candidates = torch.stack([trace, R[0, 0], R[1, 1], R[2, 2]])
+    k = int(torch.argmax(candidates))
+    if k == 0:
+        s = torch.sqrt(1.0 + trace) * 2
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif k == 1:
+        s = torch.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif k == 2:
+        s = torch.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = torch.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    quat = torch.stack(q)
+    quat = quat / quat.norm()
+    return -quat if quat[0] < 0 else quat
+
+
+def pose_matrix(quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
+    """[4] quaternion + [3] translation -> [4, 4] rigid transform; differentiable."""
+    top = torch.cat([quat_to_rotmat(quat), trans.reshape(3, 1)], dim=1)
+    bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=top.dtype, device=top.device)
+    return torch.cat([top, bottom], dim=0)
+
+
+def invert_rigid(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of a [4, 4] rigid transform (R^T, -R^T t)."""
+    R, t = T[:3, :3], T[:3, 3:]
+    top = torch.cat([R.T, -R.T @ t], dim=1)
+    return torch.cat([top, T[3:]], dim=0)
+
+
+def predict_constant_velocity(
+    c2w_prev: torch.Tensor, c2w_prev2: torch.Tensor | None
+) -> torch.Tensor:
+    """Next pose assuming the last relative motion repeats: T_prev (T_prev2^-1 T_prev)."""
+    if c2w_prev2 is None:
+        return c2w_prev.clone()
+    motion = invert_rigid(c2w_prev2) @ c2w_prev
+    return c2w_prev @ motion
+
+
+def is_rigid(T: torch.Tensor, tol: float = 1e-4) -> bool:
+    """True when T is a finite 4x4 rigid transform within `tol`."""
+    if T.shape != (4, 4) or not bool(torch.isfinite(T).all()):
+        return False
+    T = T.to(torch.float64)
+    R = T[:3, :3]
+    eye = torch.eye(3, dtype=torch.float64, device=T.device)
+    last = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64, device=T.device)
+    return bool(
+        (R.T @ R - eye).abs().max() < tol
+        and abs(float(torch.det(R)) - 1.0) < tol
+        and (T[3] - last).abs().max() < tol
+    )

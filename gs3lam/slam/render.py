@@ -1,0 +1,56 @@
+"""Rendering the SG-Field from a camera pose, and the semantic decoder (paper §3.1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+import gs3lam
+from gs3lam.slam.field import SGField
+
+
+class SemanticDecoder(torch.nn.Module):
+    """The 1x1 convolution F_cnn from rendered N_sem features to K class logits (Eq. 6)."""
+
+    def __init__(self, n_features: int, num_classes: int):
+        super().__init__()
+        self.conv = torch.nn.Linear(n_features, num_classes)  # a 1x1 conv over pixels
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """[H, W, N_sem] -> [H, W, K] logits."""
+        return self.conv(features)
+
+
+@dataclass(frozen=True)
+class Render:
+    color: torch.Tensor  # [H, W, 3]
+    depth: torch.Tensor  # [H, W] sum of w_i z_i (expected depth where alpha ~ 1)
+    alpha: torch.Tensor  # [H, W]
+    features: torch.Tensor  # [H, W, N_sem]
+
+
+def render_field(
+    field: SGField,
+    viewmat: torch.Tensor,
+    K: torch.Tensor,
+    width: int,
+    height: int,
+    *,
+    detach_field: bool = False,
+    semantics: bool = True,
+) -> Render:
+    """Renders colour, depth, alpha and (optionally) features with one rasterizer call.
+
+    detach_field: the map is frozen (tracking); only viewmat receives gradients.
+    """
+    inputs = field.render_inputs()
+    if detach_field:
+        inputs = {k: v.detach() for k, v in inputs.items()}
+    out = gs3lam.rasterize(
+        inputs["means"], inputs["quats"], inputs["scales"], inputs["opacities"], inputs["colors"],
+        viewmat, K, width, height, features=inputs["features"] if semantics else None,
+    )  # fmt: skip
+    return Render(
+        color=out.color, depth=out.depth[..., 0], alpha=out.alpha[..., 0], features=out.features
+    )
