@@ -1,0 +1,61 @@
+"""Microsoft 7-Scenes: frame-%06d.color.jpg / .depth.png (mm; 0 or 65535 invalid) /
+.pose.txt (4x4 camera-to-world) in one folder, camera-intrinsics.txt optional
+(the depth camera's fx = fy = 585, cx = 320, cy = 240 otherwise)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_rgb
+
+DEFAULT_K = np.array([[585.0, 0, 320.0], [0, 585.0, 240.0], [0, 0, 1]])
+
+
+class SevenScenesSequence(RGBDSequence):
+    def __init__(self, root: str | Path, depth_scale: float | None = None):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise ValueError(f"data.root={root}: no such folder")
+        self.colors = sorted(self.root.glob("frame-*.color.*"))
+        if not self.colors:
+            raise ValueError(f"{self.root}: no frame-*.color.* images")
+        self.scale = float(depth_scale or 1000.0)
+        intr = self.root / "camera-intrinsics.txt"
+        self._K = np.loadtxt(intr).reshape(3, 3) if intr.is_file() else DEFAULT_K.copy()
+        first = read_rgb(self.colors[0])
+        self._height, self._width = first.shape[:2]
+
+    def _path(self, i: int, suffix: str) -> Path:
+        """frame-000012.color.jpg -> frame-000012<suffix>."""
+        return self.root / f"{self.colors[i].name.split('.')[0]}{suffix}"
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802
+        return self._K
+
+    @property
+    def width(self) -> int:
+        return self._width
+
+    @property
+    def height(self) -> int:
+        return self._height
+
+    def __len__(self) -> int:
+        return len(self.colors)
+
+    def __getitem__(self, i: int) -> RGBDFrame:
+        rgb = read_rgb(self.colors[i])
+        depth_path = self._path(i, ".depth.png")
+        depth = read_depth(depth_path, self.scale, invalid_values=(0, 65535))
+        check_size(self.colors[i], rgb, self.width, self.height)
+        check_size(depth_path, depth, self.width, self.height)
+        pose_path = self._path(i, ".pose.txt")
+        pose = None
+        if pose_path.is_file():
+            pose = np.loadtxt(pose_path).reshape(4, 4)
+            check_rigid(pose_path, pose)
+        return RGBDFrame(i, rgb, depth, pose)
