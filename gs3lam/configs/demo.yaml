@@ -8,7 +8,7 @@ tracking:
 expansion:
   tau_unobs: 0.1  # synthetic, exact depth: like Replica
 mapping:
-  iterations: 15
-  first_frame_iterations: 150
+  iterations: 30
+  first_frame_iterations: 200
 run:
   output_dir: outputs/demo

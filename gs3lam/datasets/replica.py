@@ -63,8 +63,8 @@ class ReplicaSequence(RGBDSequence):
             classes = json.loads(path.read_text()).get("classes")
             if classes:
                 classes = sorted(classes, key=lambda c: c["id"])
-                return ([c["name"] for c in classes],
-                        np.asarray([c.get("colour", [0, 0, 0]) for c in classes], np.uint8))  # fmt: skip
+                colours = [c.get("colour", [0, 0, 0]) for c in classes]
+                return [c["name"] for c in classes], np.asarray(colours, np.uint8)
         # No class file: ids up to the largest one found in the label images.
         top = max(int(read_labels(p).max()) for p in self.label_dir.glob("semantic_class_*.png"))
         return [f"class_{k}" for k in range(top + 1)], None
