@@ -122,7 +122,7 @@ PYBIND11_MODULE(_C, m) {
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
          Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
          Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
-         Ptr d_colors, Ptr d_features, Ptr d_background, int num_threads) {
+         Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only, int num_threads) {
         const gs3lam::cpu::BlendInputs in{
             as<const float>(means2d),      as<const float>(conics),
             as<const float>(depths),       as<const int32_t>(radii),
@@ -133,10 +133,10 @@ PYBIND11_MODULE(_C, m) {
         const gs3lam::cpu::BlendGradients up{as<const float>(up_color),
                                              as<const float>(up_features),
                                              as<const float>(up_depth), as<const float>(up_alpha)};
-        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),   as<float>(d_conics),
-                                                   as<float>(d_depths),    as<float>(d_opacities),
-                                                   as<float>(d_colors),    as<float>(d_features),
-                                                   as<float>(d_background)};
+        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
+                                                   as<float>(d_depths),     as<float>(d_opacities),
+                                                   as<float>(d_colors),     as<float>(d_features),
+                                                   as<float>(d_background), geometry_only};
         gs3lam::cpu::blend_backward(image_only_camera(width, height), n, in,
                                     as<const float>(transmittance), as<const int32_t>(n_contrib),
                                     up, out, num_threads);

@@ -34,8 +34,9 @@ struct BackwardScratch {
 // the transmittance is recovered by division (T_before = T_after / (1 - alpha)).
 GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
                                             const float* transmittance, const int32_t* n_contrib,
-                                            const BlendGradients& up, int64_t tile, int stride,
-                                            float* grads, BackwardScratch& s) {
+                                            const BlendGradients& up, bool geometry_only,
+                                            int64_t tile, int stride, float* grads,
+                                            BackwardScratch& s) {
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
@@ -54,7 +55,8 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
           g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
       // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
       s.alpha_minus_bg[p] = up.alpha[pix] - bg_dot;
-      for (int c = 0; c < 3; ++c) s.background[c] += static_cast<double>(s.T_final[p]) * g[c];
+      if (!geometry_only)
+        for (int c = 0; c < 3; ++c) s.background[c] += static_cast<double>(s.T_final[p]) * g[c];
       s.last[p] = n_contrib[pix];
       s.order[n_pix++] = p;
     }
@@ -101,8 +103,12 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
         const float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
         float* a = s.acc.data() + static_cast<size_t>(p) * n_ch;
         float d_alpha = 0.0f;
+        if (geometry_only) {
+          s.d_vals[3] += w * g[3];  // the depth channel: z feeds the pose gradient
+        } else {
+          for (int c = 0; c < n_ch; ++c) s.d_vals[c] += w * g[c];
+        }
         for (int c = 0; c < n_ch; ++c) {
-          s.d_vals[c] += w * g[c];
           d_alpha += (s.vals[c] - a[c]) * g[c];
           a[c] = alpha * s.vals[c] + one_minus * a[c];
         }
@@ -122,7 +128,11 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     slot[kSlotMean + 1] += d_mean[1];
     for (int c = 0; c < 3; ++c) slot[kSlotConic + c] += d_conic[c];
     slot[kSlotOpacity] += d_opacity;
-    for (int c = 0; c < n_ch; ++c) slot[kSlotChannels + c] += s.d_vals[c];
+    if (geometry_only) {
+      slot[kSlotChannels + 3] += s.d_vals[3];
+    } else {
+      for (int c = 0; c < n_ch; ++c) slot[kSlotChannels + c] += s.d_vals[c];
+    }
   }
 }
 
@@ -156,7 +166,8 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     float* grads = buffers.data() + static_cast<size_t>(me) * n * stride;
 #pragma omp for schedule(static, 1)
     for (int64_t tile = 0; tile < n_tiles; ++tile)
-      blend_tile_backward(cam, in, transmittance, n_contrib, up, tile, stride, grads, scratch);
+      blend_tile_backward(cam, in, transmittance, n_contrib, up, out.geometry_only, tile, stride,
+                          grads, scratch);
     for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
 
@@ -171,12 +182,14 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     out.means2d[2 * i] = s[kSlotMean];
     out.means2d[2 * i + 1] = s[kSlotMean + 1];
     for (int c = 0; c < 3; ++c) out.conics[3 * i + c] = s[kSlotConic + c];
+    out.depths[i] = s[kSlotChannels + 3];
+    if (out.geometry_only) continue;
     out.opacities[i] = s[kSlotOpacity];
     for (int c = 0; c < 3; ++c) out.colors[3 * i + c] = s[kSlotChannels + c];
-    out.depths[i] = s[kSlotChannels + 3];
     for (int c = 0; c < C; ++c)
       out.features[static_cast<int64_t>(C) * i + c] = s[kSlotChannels + 4 + c];
   }
+  if (out.geometry_only) return;
   for (int c = 0; c < 3; ++c) {
     double sum = 0.0;
     for (int t = 0; t < threads; ++t) sum += bg_partial[3 * t + c];

@@ -97,6 +97,9 @@ struct BlendInputGradients {
   float* colors;      // [N, 3]
   float* features;    // [N, C]
   float* background;  // [3]
+  // Only means2d, conics and depths are wanted (camera tracking): the others
+  // are neither computed nor written.
+  bool geometry_only;
 };
 
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,

@@ -131,15 +131,15 @@ void bind_cuda(py::module_& m) {
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
          Ptr sorted_ids, Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color,
          Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
-         Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background) {
+         Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
         const gs3lam::cpu::BlendGradients up{as<const float>(up_color),
                                              as<const float>(up_features),
                                              as<const float>(up_depth), as<const float>(up_alpha)};
-        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),   as<float>(d_conics),
-                                                   as<float>(d_depths),    as<float>(d_opacities),
-                                                   as<float>(d_colors),    as<float>(d_features),
-                                                   as<float>(d_background)};
+        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
+                                                   as<float>(d_depths),     as<float>(d_opacities),
+                                                   as<float>(d_colors),     as<float>(d_features),
+                                                   as<float>(d_background), geometry_only};
         cu::blend_backward(width, height,
                            blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
                                         n_features, background, sorted_ids, tile_starts),

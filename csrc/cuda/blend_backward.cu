@@ -45,7 +45,7 @@ __global__ void __launch_bounds__(kBlockPixels)
 #pragma unroll
     for (int c = 0; c < NC; ++c) g[4 + c] = c < f_count ? gf[c] : 0.0f;
   }
-  if (base_pass) {
+  if (base_pass && !out.geometry_only) {
     for (int c = 0; c < 3; ++c) {
       const float s = warp_sum(T_final * g[c] * (pix.inside ? 1.0f : 0.0f));
       if (lane == 0 && s != 0.0f) atomicAdd(out.background + c, s);
@@ -103,11 +103,20 @@ __global__ void __launch_bounds__(kBlockPixels)
       float r[6];
 #pragma unroll
       for (int c = 0; c < 6; ++c) r[c] = warp_sum(grads[c]);
+      const int32_t gid = batch.id[k];
+      if (out.geometry_only) {  // tracking: only what the pose gradient needs
+        const float rd = base_pass ? warp_sum(d_ch[3]) : 0.0f;
+        if (lane == 0) {
+          for (int c = 0; c < 2; ++c) atomicAdd(out.means2d + 2 * gid + c, r[c]);
+          for (int c = 0; c < 3; ++c) atomicAdd(out.conics + 3 * gid + c, r[2 + c]);
+          if (base_pass) atomicAdd(out.depths + gid, rd);
+        }
+        continue;
+      }
       float rc[kCh];
 #pragma unroll
       for (int c = 0; c < kCh; ++c) rc[c] = (base_pass || c >= 4) ? warp_sum(d_ch[c]) : 0.0f;
       if (lane == 0) {
-        const int32_t gid = batch.id[k];
         atomicAdd(out.means2d + 2 * gid, r[0]);
         atomicAdd(out.means2d + 2 * gid + 1, r[1]);
         atomicAdd(out.conics + 3 * gid, r[2]);

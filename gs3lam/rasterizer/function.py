@@ -62,6 +62,9 @@ class RasterizeGaussians(torch.autograd.Function):
                 return T.new_zeros(shape)
             return g.to(torch.float32).contiguous().view(shape)
 
+        # Only the pose (or the geometry) wanted, e.g. camera tracking: skip the
+        # per-Gaussian appearance gradients, the bulk of the backward work.
+        appearance = any(ctx.needs_input_grad[3:7])  # opacities, colors, features, background
         g2d = stages.blend_backward(
             ctx.proj, ctx.bins, opacities, colors, features, background, T, ctx.n_contrib,
             upstream(grad_color, h, w, 3),
@@ -69,8 +72,11 @@ class RasterizeGaussians(torch.autograd.Function):
             upstream(grad_depth, h, w),
             upstream(grad_alpha, h, w),  # of alpha = 1 - T, as the native backward expects
             cam,
+            geometry_only=not appearance,
         )  # fmt: skip
         g3d = stages.project_backward(means, quats, scales, cam, ctx.proj, g2d)
+        if not appearance:
+            return g3d.means, g3d.quats, g3d.scales, None, None, None, None, g3d.viewmat, None
         return (
             g3d.means,
             g3d.quats,

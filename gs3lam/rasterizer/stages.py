@@ -209,19 +209,23 @@ def blend_backward(
     grad_depth: torch.Tensor,
     grad_alpha: torch.Tensor,
     cam: Camera,
+    geometry_only: bool = False,
 ) -> BlendGrads:
+    """geometry_only: only means2d, conics and depths are computed (pose-only backward)."""
     n, c = colors.shape[0], features.shape[1]
     kw = {"device": colors.device, "dtype": torch.float32}
     # CUDA accumulates with atomics into zeroed buffers; the CPU writes every entry.
     alloc = torch.zeros if colors.is_cuda else torch.empty
+    # Outputs a geometry-only backward never writes stay empty (null pointers).
+    appearance = 0 if geometry_only else 1
     out = BlendGrads(
         means2d=alloc(n, 2, **kw),
         conics=alloc(n, 3, **kw),
         depths=alloc(n, **kw),
-        opacities=alloc(n, **kw),
-        colors=alloc(n, 3, **kw),
-        features=alloc(n, c, **kw),
-        background=alloc(3, **kw),
+        opacities=alloc(n * appearance, **kw),
+        colors=alloc(n * appearance, 3, **kw),
+        features=alloc(n * appearance, c, **kw),
+        background=alloc(3 * appearance, **kw),
     )
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
     _launch(
@@ -232,6 +236,7 @@ def blend_backward(
         _ptr(n_contrib), _ptr(grad_color), _ptr(grad_features), _ptr(grad_depth),
         _ptr(grad_alpha), _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths),
         _ptr(out.opacities), _ptr(out.colors), _ptr(out.features), _ptr(out.background),
+        geometry_only,
     )  # fmt: skip
     return out
 

@@ -223,3 +223,15 @@ def test_memory_stays_flat_over_10000_calls():
         step()
     torch.cuda.synchronize()
     assert torch.cuda.memory_allocated() - before <= 1024 * 1024
+
+
+def test_pose_only_backward_matches_full_on_cuda():
+    from .test_pose_only import pose_gradient
+
+    scene = random_scene(400, seed=21, isotropic=False)
+    up = random_upstream(scene, 5)
+    full = pose_gradient(scene, up, detach_gaussians=False, fn=cuda_native)
+    pose_only = pose_gradient(scene, up, detach_gaussians=True, fn=cuda_native)
+    cpu = pose_gradient(scene, up, detach_gaussians=True)
+    assert torch.allclose(pose_only, full, rtol=1e-4, atol=1e-4 * full.abs().max())
+    assert torch.allclose(pose_only, cpu, rtol=1e-3, atol=1e-3 * cpu.abs().max())
