@@ -13,21 +13,22 @@ __device__ Camera load_camera(const DeviceCamera& c) {
   return make_camera(c.viewmat, c.K, c.width, c.height, c.near_plane, c.far_plane);
 }
 
-__device__ bool camera_usable(const DeviceCamera& c) {
-  bool ok = true;
-  for (int i = 0; i < 16; ++i) ok = ok && isfinite(c.viewmat[i]);
-  for (int i = 0; i < 9; ++i) ok = ok && isfinite(c.K[i]);
-  ok = ok && c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f &&
-       c.viewmat[15] == 1.f;
-  ok = ok && c.K[0] > 0.f && c.K[4] > 0.f && c.K[1] == 0.f && c.K[6] == 0.f && c.K[7] == 0.f &&
-       c.K[8] == 1.f;
-  return ok;
+// Bit 0: viewmat unusable (non-finite, last row not [0, 0, 0, 1]); bit 1: K
+// unusable (non-finite, not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0).
+__device__ int32_t camera_status(const DeviceCamera& c) {
+  bool view_ok = c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f &&
+                 c.viewmat[15] == 1.f;
+  for (int i = 0; i < 16; ++i) view_ok = view_ok && isfinite(c.viewmat[i]);
+  bool k_ok = c.K[0] > 0.f && c.K[4] > 0.f && c.K[1] == 0.f && c.K[3] == 0.f && c.K[6] == 0.f &&
+              c.K[7] == 0.f && c.K[8] == 1.f;
+  for (int i = 0; i < 9; ++i) k_ok = k_ok && isfinite(c.K[i]);
+  return (view_ok ? 0 : 1) | (k_ok ? 0 : 2);
 }
 
 __global__ void project_forward_kernel(GaussianInputs g, DeviceCamera dcam, ProjectOutputs out,
                                        int32_t* status) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i == 0) status[0] = camera_usable(dcam) ? 0 : 1;
+  if (i == 0) status[0] = camera_status(dcam);
   if (i >= g.n) return;
   const Camera cam = load_camera(dcam);
   const int scale_dim = g.isotropic ? 1 : 3;

@@ -24,10 +24,10 @@ def check_tensor(
     """``shape`` entries of None accept any size; returns the tensor."""
     if not isinstance(value, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
-    want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
     if value.dim() != len(shape) or any(
         s is not None and d != s for d, s in zip(value.shape, shape)
     ):
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
         raise ValueError(f"{name} must have shape {want}, got {list(value.shape)}")
     if value.dtype not in dtypes:
         names = " or ".join(str(d).replace("torch.", "") for d in dtypes)

@@ -1,0 +1,117 @@
+"""Where a rasterize() call spends its time: each native stage timed with CUDA
+events (or the CPU clock), plus the host-side cost of a whole call.
+
+    python benchmarks/profile_stages.py --device cuda --n 300000 --res 1200x680
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--n", type=int, default=300_000)
+    p.add_argument("--res", default="1200x680")
+    p.add_argument("--iters", type=int, default=20)
+    p.add_argument("--json", default="bench_results/profile_stages.json")
+    a = p.parse_args()
+    import gs3lam
+    from gs3lam.bench.boxroom import make_boxroom
+    from gs3lam.rasterizer import stages
+
+    w, h = (int(v) for v in a.res.split("x"))
+    dev = torch.device(a.device)
+    s = make_boxroom(a.n, w, h, device=dev)
+    cam = stages.Camera(s.viewmat, s.K, w, h, 0.01, 1e10)
+    bg = torch.zeros(3, device=dev)
+    cuda = dev.type == "cuda"
+
+    def timed(fn):
+        times, out = [], None
+        for i in range(a.iters + 3):
+            if cuda:
+                torch.cuda.synchronize()
+                start, end = (
+                    torch.cuda.Event(enable_timing=True),
+                    torch.cuda.Event(enable_timing=True),
+                )
+                start.record()
+                out = fn()
+                end.record()
+                torch.cuda.synchronize()
+                ms = start.elapsed_time(end)
+            else:
+                t = time.perf_counter()
+                out = fn()
+                ms = 1e3 * (time.perf_counter() - t)
+            if i >= 3:
+                times.append(ms)
+        return out, sorted(times)[len(times) // 2]
+
+    res = {}
+    proj, res["project"] = timed(lambda: stages.project(s.means, s.quats, s.scales, cam))
+    bins, res["bin (scan, sync, keys, sort, ranges)"] = timed(
+        lambda: stages.bin_gaussians(proj, cam)
+    )
+    bl, res["blend"] = timed(
+        lambda: stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
+    )
+    ups = [torch.randn_like(x) for x in (bl.color, bl.features, bl.depth, bl.transmittance)]
+    g2, res["blend backward"] = timed(
+        lambda: stages.blend_backward(
+            proj,
+            bins,
+            s.opacities,
+            s.colors,
+            s.features,
+            bg,
+            bl.transmittance,
+            bl.n_contrib,
+            *ups,
+            cam,
+        )
+    )
+    _, res["blend backward (pose only)"] = timed(
+        lambda: stages.blend_backward(
+            proj,
+            bins,
+            s.opacities,
+            s.colors,
+            s.features,
+            bg,
+            bl.transmittance,
+            bl.n_contrib,
+            *ups,
+            cam,
+            geometry_only=True,
+        )
+    )
+    _, res["project backward"] = timed(
+        lambda: stages.project_backward(s.means, s.quats, s.scales, cam, proj, g2)
+    )
+    kw = s.as_kwargs()
+    with torch.no_grad():
+        _, res["rasterize() forward"] = timed(lambda: gs3lam.rasterize(**kw))
+        # Host time of one call with the GPU already busy: what Python costs.
+        t = time.perf_counter()
+        for _ in range(a.iters):
+            gs3lam.rasterize(**kw)
+        res["host ms per forward call (incl. sync)"] = 1e3 * (time.perf_counter() - t) / a.iters
+    res["intersections"] = int(bins.sorted_ids.numel())
+    res["visible"] = int((proj.radii > 0).sum())
+    res["mean n_contrib"] = float(bl.n_contrib.float().mean())
+    for k, v in res.items():
+        print(f"{k:42s} {v:10.3f}" if isinstance(v, float) else f"{k:42s} {v:10d}")
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Small shared tools of the SLAM tests: demo scenes, configs, frames, poses, projection."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import torch
+
+from gs3lam.config import Config, load_config
+from gs3lam.datasets.demo import DemoScene
+from gs3lam.slam.frame import FrameTensors
+from gs3lam.slam.pose import quat_to_rotmat
+
+CPU = torch.device("cpu")
+
+
+@functools.cache
+def demo_scene(num_frames: int = 1, width: int = 64, height: int = 48) -> DemoScene:
+    """A small embedded demo sequence (cached: its frames are ray-cast once per process)."""
+    return DemoScene(num_frames=num_frames, width=width, height=height)
+
+
+def demo_config(*overrides: str) -> Config:
+    """The packaged demo config on the CPU, with extra key=value overrides."""
+    return load_config("demo", ["run.device=cpu", *overrides])
+
+
+def frame_tensors(scene: DemoScene, i: int = 0) -> FrameTensors:
+    return FrameTensors.from_frame(scene[i], scene.K, CPU)
+
+
+def rotation_about(axis, degrees: float) -> torch.Tensor:
+    """[3, 3] float64 rotation by `degrees` about `axis`."""
+    axis = torch.as_tensor(axis, dtype=torch.float64)
+    axis = axis / axis.norm()
+    half = math.radians(degrees) / 2
+    q = torch.cat([torch.tensor([math.cos(half)], dtype=torch.float64), math.sin(half) * axis])
+    return quat_to_rotmat(q)
+
+
+def perturb_pose(c2w: torch.Tensor, metres: float, degrees: float, seed: int) -> torch.Tensor:
+    """c2w moved by `metres` and turned by `degrees` (random directions, in the camera frame)."""
+    gen = torch.Generator().manual_seed(seed)
+    axis = torch.randn(3, generator=gen, dtype=torch.float64)
+    shift = torch.randn(3, generator=gen, dtype=torch.float64)
+    delta = torch.eye(4, dtype=torch.float64)
+    delta[:3, :3] = rotation_about(axis, degrees)
+    delta[:3, 3] = shift / shift.norm() * metres
+    return c2w.to(torch.float64) @ delta
+
+
+def pose_error(a: torch.Tensor, b: torch.Tensor) -> tuple[float, float]:
+    """(camera-centre distance in metres, relative rotation angle in degrees) of two c2w."""
+    a, b = a.to(torch.float64), b.to(torch.float64)
+    rel = a[:3, :3].T @ b[:3, :3]
+    cos = (float(torch.trace(rel)) - 1.0) / 2.0
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+    return float((a[:3, 3] - b[:3, 3]).norm()), angle
+
+
+def project(points: torch.Tensor, K: torch.Tensor, c2w: torch.Tensor):
+    """World points [N, 3] -> pixel coordinates u, v and camera z (float64, [N] each)."""
+    c2w = c2w.to(torch.float64)
+    K = K.to(torch.float64)
+    cam = (points.to(torch.float64) - c2w[:3, 3]) @ c2w[:3, :3]
+    z = cam[:, 2]
+    return K[0, 0] * cam[:, 0] / z + K[0, 2], K[1, 1] * cam[:, 1] / z + K[1, 2], z

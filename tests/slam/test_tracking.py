@@ -1,0 +1,119 @@
+"""Frame-to-model tracking (paper §3.4) on a fixed map: recovers a perturbed pose and leaves
+the map alone.
+
+The map is demo frame 0 (64x48): one Gaussian per pixel, then 500 mapping iterations with
+the paper's mapping settings, so that its rendered depth converges at the training view
+(after 150 iterations the depth is still biased by ~2 cm towards the camera - low-res
+Gaussians blended front to back on slanted surfaces - and tracking settles ~1 cm off;
+after 500 the median depth error is well under a millimetre). Tracking then starts 1.5 cm
+and 1 degree away with the demo config's tracking settings (the paper's learning rates)
+and 80 iterations. Measured: 0.2-0.4 mm and < 0.03 degree left.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from gs3lam.slam.field import SGField, gaussians_from_pixels
+from gs3lam.slam.mapping import map_frame
+from gs3lam.slam.pose import invert_rigid
+from gs3lam.slam.render import SemanticDecoder
+from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.tracking import track_frame, tracking_loss
+
+from .helpers import demo_config, demo_scene, frame_tensors, perturb_pose, pose_error
+
+MAP_ITERATIONS = 500
+TRACK_ITERATIONS = 80
+
+
+@pytest.fixture(scope="module")
+def mapped():
+    """(field, decoder, frame, cfg, ignore_index) of a well-mapped frame 0."""
+    scene = demo_scene(1, 64, 48)
+    frame = frame_tensors(scene, 0)
+    cfg = demo_config()
+    gen = torch.Generator().manual_seed(0)
+    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
+                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
+    torch.manual_seed(0)
+    decoder = SemanticDecoder(16, scene.num_classes)
+    radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
+    map_frame(field, decoder, frame, frame.gt_c2w, [], mapping_settings(cfg), MAP_ITERATIONS,
+              radius, gen, scene.ignore_index)  # fmt: skip
+    return field, decoder, frame, cfg, scene.ignore_index
+
+
+def settings(cfg, **changes):
+    changes.setdefault("iterations", TRACK_ITERATIONS)
+    return dataclasses.replace(tracking_settings(cfg), **changes)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tracking_recovers_a_perturbed_pose(mapped, seed):
+    field, decoder, frame, cfg, ignore = mapped
+    gt = frame.gt_c2w
+    start = perturb_pose(gt, 0.015, 1.0, seed)
+    t0, r0 = pose_error(start, gt)
+    assert t0 == pytest.approx(0.015) and r0 == pytest.approx(1.0)
+
+    result = track_frame(field, decoder, frame, start, settings(cfg), ignore)
+
+    t1, r1 = pose_error(result.c2w, gt)
+    assert t1 < 2e-3, f"translation error {1e3 * t1:.2f} mm (from 15 mm)"
+    assert r1 < 0.1, f"rotation error {r1:.3f} degrees (from 1)"
+    assert t1 < t0 / 7 and r1 < r0 / 10
+    assert result.best_loss < 0.5 * result.first_loss
+    assert result.c2w.dtype == torch.float64 and result.c2w.shape == (4, 4)
+
+
+def test_tracking_from_the_true_pose_stays_there(mapped):
+    field, decoder, frame, cfg, ignore = mapped
+    result = track_frame(field, decoder, frame, frame.gt_c2w, settings(cfg), ignore)
+    t, r = pose_error(result.c2w, frame.gt_c2w)
+    assert t < 1e-3 and r < 0.05
+
+
+def test_the_map_is_frozen_during_tracking(mapped):
+    field, decoder, frame, cfg, ignore = mapped
+    for value in [*field.params.values(), *decoder.parameters()]:
+        value.grad = None  # mapping leaves its last step's gradients behind
+    params = {k: v.detach().clone() for k, v in field.params.items()}
+    weights = {k: v.detach().clone() for k, v in decoder.state_dict().items()}
+    start = perturb_pose(frame.gt_c2w, 0.01, 0.5, 3)
+
+    track_frame(field, decoder, frame, start, settings(cfg, iterations=10), ignore)
+
+    for name, value in field.params.items():
+        assert torch.equal(value.detach(), params[name]), name
+        assert value.grad is None, f"{name} got a gradient"
+        assert value.requires_grad  # still a trainable leaf for mapping
+    for name, value in decoder.named_parameters():
+        assert torch.equal(value.detach(), weights[name]), name
+        assert value.grad is None, f"decoder {name} got a gradient"
+        assert value.requires_grad  # switched back on after tracking
+
+
+def test_the_returned_pose_is_the_best_evaluated_one(mapped):
+    field, decoder, frame, cfg, ignore = mapped
+    s = settings(cfg, iterations=15)
+    start = perturb_pose(frame.gt_c2w, 0.015, 1.0, 0)
+    result = track_frame(field, decoder, frame, start, s, ignore)
+    assert result.best_loss <= result.first_loss
+    with torch.no_grad():
+        again = tracking_loss(field, decoder, frame, invert_rigid(result.c2w).float(), s, ignore)
+    assert float(again) == pytest.approx(result.best_loss, rel=1e-3)
+
+
+@pytest.mark.parametrize("keep_best", [True, False])
+def test_one_iteration_returns_the_initial_pose(mapped, keep_best):
+    """With one step, the only evaluated pose is the initial one (the step's result is not)."""
+    field, decoder, frame, cfg, ignore = mapped
+    start = perturb_pose(frame.gt_c2w, 0.015, 1.0, 0)
+    s = settings(cfg, iterations=1, keep_best_pose=keep_best)
+    result = track_frame(field, decoder, frame, start, s, ignore)
+    t, r = pose_error(result.c2w, start)
+    assert t < 1e-6 and r < 1e-3
