@@ -6,24 +6,35 @@ namespace gs3lam::cuda {
 
 namespace {
 
-// One block per tile, one thread per pixel, back to front over the tile's
-// list (the transmittance recovered by division). All threads of a block walk
-// the same entries in lockstep, so each Gaussian's gradient is summed across
-// the warp with shuffles before one atomicAdd per warp and component.
+// Gradient components per Gaussian, in this order in the shared sums.
+constexpr int kGradMean = 0, kGradConic = 2, kGradOpacity = 5, kGradColor = 6, kGradDepth = 9,
+              kGradFeature = 10;
+
+// One block per tile, one thread per pixel, back to front over the tile's list
+// (the transmittance recovered by division). All threads walk the same entries
+// in lockstep: each Gaussian's gradient is summed across the warp with
+// shuffles, the warps' sums meet in shared memory, and each batch ends with one
+// global atomicAdd per touched Gaussian and component (not one per warp).
 template <int NC>
 __global__ void __launch_bounds__(kBlockPixels)
     blend_backward_kernel(int width, int height, BlendInputs in, const float* transmittance,
                           const int32_t* n_contrib, BlendGradients up, BlendInputGradients out,
                           int f_offset, int f_count, bool base_pass) {
-  constexpr int kBatch = batch_size<NC>();
+  constexpr int kBatch = backward_batch_size<NC>();
   constexpr int kCh = 4 + NC;
-  __shared__ Batch<NC> batch;
+  constexpr int kGrads = kGradFeature + NC;
+  __shared__ Batch<NC, kBatch> batch;
+  __shared__ float sums[kBatch][kGrads];
   __shared__ int max_last;
   const PixelOfTile pix = pixel_of_block(width, height);
   const int64_t start = in.tile_starts[pix.tile];
   const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
   const int lane = threadIdx.x % 32;
+  const bool geometry = out.geometry_only;
+  // Tracking needs mean2d, conic and depth only; a feature pass has no colour or depth.
+  const bool want_opacity = !geometry, want_color = base_pass && !geometry;
+  const bool want_depth = base_pass, want_features = !geometry;
 
   // Upstream gradient of every blended channel; colour, depth, alpha and the
   // background belong to the base pass only.
@@ -45,9 +56,9 @@ __global__ void __launch_bounds__(kBlockPixels)
 #pragma unroll
     for (int c = 0; c < NC; ++c) g[4 + c] = c < f_count ? gf[c] : 0.0f;
   }
-  if (base_pass && !out.geometry_only) {
+  if (want_color) {
     for (int c = 0; c < 3; ++c) {
-      const float s = warp_sum(T_final * g[c] * (pix.inside ? 1.0f : 0.0f));
+      const float s = warp_sum(pix.inside ? T_final * g[c] : 0.0f);
       if (lane == 0 && s != 0.0f) atomicAdd(out.background + c, s);
     }
   }
@@ -64,9 +75,11 @@ __global__ void __launch_bounds__(kBlockPixels)
   for (int64_t stop = max_last; stop > 0; stop -= kBatch) {
     const int64_t first = stop > kBatch ? stop - kBatch : 0;  // list indices [first, stop)
     const int count = static_cast<int>(stop - first);
-    __syncthreads();
-    if (threadIdx.x < count)
+    __syncthreads();  // the previous batch is flushed
+    if (threadIdx.x < count) {
       stage_gaussian<NC>(in, start + first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
+      for (int c = 0; c < kGrads; ++c) sums[threadIdx.x][c] = 0.0f;
+    }
     __syncthreads();
     for (int k = count - 1; k >= 0; --k) {
       const float2 xy = batch.xy[k];
@@ -98,40 +111,60 @@ __global__ void __launch_bounds__(kBlockPixels)
         d_alpha = d_alpha * T + alpha_minus_bg * T_final / one_minus;
         ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
       }
-      const float grads[6] = {ag.mean2d.x, ag.mean2d.y, ag.conic.a,
-                              ag.conic.b,  ag.conic.c,  ag.opacity};
-      float r[6];
+      float* sum = sums[k];
+      const float geo[5] = {ag.mean2d.x, ag.mean2d.y, ag.conic.a, ag.conic.b, ag.conic.c};
 #pragma unroll
-      for (int c = 0; c < 6; ++c) r[c] = warp_sum(grads[c]);
-      const int32_t gid = batch.id[k];
-      if (out.geometry_only) {  // tracking: only what the pose gradient needs
-        const float rd = base_pass ? warp_sum(d_ch[3]) : 0.0f;
-        if (lane == 0) {
-          for (int c = 0; c < 2; ++c) atomicAdd(out.means2d + 2 * gid + c, r[c]);
-          for (int c = 0; c < 3; ++c) atomicAdd(out.conics + 3 * gid + c, r[2 + c]);
-          if (base_pass) atomicAdd(out.depths + gid, rd);
+      for (int c = 0; c < 5; ++c) {
+        const float r = warp_sum(geo[c]);
+        if (lane == 0) atomicAdd(sum + kGradMean + c, r);
+      }
+      if (want_opacity) {
+        const float r = warp_sum(ag.opacity);
+        if (lane == 0) atomicAdd(sum + kGradOpacity, r);
+      }
+      if (want_color) {
+#pragma unroll
+        for (int c = 0; c < 3; ++c) {
+          const float r = warp_sum(d_ch[c]);
+          if (lane == 0) atomicAdd(sum + kGradColor + c, r);
         }
+      }
+      if (want_depth) {
+        const float r = warp_sum(d_ch[3]);
+        if (lane == 0) atomicAdd(sum + kGradDepth, r);
+      }
+      if (want_features) {
+#pragma unroll
+        for (int c = 0; c < NC; ++c) {
+          const float r = warp_sum(d_ch[4 + c]);
+          if (lane == 0) atomicAdd(sum + kGradFeature + c, r);
+        }
+      }
+    }
+    __syncthreads();
+    // Flush the batch's sums: one global atomic per touched Gaussian and component.
+    for (int i = threadIdx.x; i < count * kGrads; i += kBlockPixels) {
+      const int k = i / kGrads, c = i % kGrads;
+      const float v = sums[k][c];
+      if (v == 0.0f) continue;
+      const int64_t gid = batch.id[k];
+      float* target;
+      if (c < kGradConic)
+        target = out.means2d + 2 * gid + (c - kGradMean);
+      else if (c < kGradOpacity)
+        target = out.conics + 3 * gid + (c - kGradConic);
+      else if (c == kGradOpacity)
+        target = out.opacities + gid;
+      else if (c < kGradDepth)
+        target = out.colors + 3 * gid + (c - kGradColor);
+      else if (c == kGradDepth)
+        target = out.depths + gid;
+      else if (c - kGradFeature < f_count)
+        target = out.features + static_cast<int64_t>(in.n_features) * gid + f_offset +
+                 (c - kGradFeature);
+      else
         continue;
-      }
-      float rc[kCh];
-#pragma unroll
-      for (int c = 0; c < kCh; ++c) rc[c] = (base_pass || c >= 4) ? warp_sum(d_ch[c]) : 0.0f;
-      if (lane == 0) {
-        atomicAdd(out.means2d + 2 * gid, r[0]);
-        atomicAdd(out.means2d + 2 * gid + 1, r[1]);
-        atomicAdd(out.conics + 3 * gid, r[2]);
-        atomicAdd(out.conics + 3 * gid + 1, r[3]);
-        atomicAdd(out.conics + 3 * gid + 2, r[4]);
-        atomicAdd(out.opacities + gid, r[5]);
-        if (base_pass) {
-          for (int c = 0; c < 3; ++c) atomicAdd(out.colors + 3 * gid + c, rc[c]);
-          atomicAdd(out.depths + gid, rc[3]);
-        }
-        float* df = out.features + static_cast<int64_t>(in.n_features) * gid + f_offset;
-#pragma unroll
-        for (int c = 0; c < NC; ++c)
-          if (c < f_count) atomicAdd(df + c, rc[4 + c]);
-      }
+      atomicAdd(target, v);
     }
   }
 }

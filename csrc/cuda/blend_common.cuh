@@ -24,10 +24,17 @@ constexpr int batch_size() {
   return NC <= 16 ? 256 : (NC <= 32 ? 128 : 64);
 }
 
-// One batch in shared memory; ch[k] = color (3), depth (1), features (NC).
+// The backward also keeps per-Gaussian gradient sums of the batch in shared
+// memory, so it stages half as many.
 template <int NC>
+constexpr int backward_batch_size() {
+  return batch_size<NC>() / 2;
+}
+
+// One batch in shared memory; ch[k] = color (3), depth (1), features (NC).
+template <int NC, int Size = batch_size<NC>()>
 struct Batch {
-  static constexpr int kSize = batch_size<NC>();
+  static constexpr int kSize = Size;
   int32_t id[kSize];
   float2 xy[kSize];
   float3 conic[kSize];
@@ -53,9 +60,9 @@ __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height) {
 
 // Thread t stages entry `first + t` of the tile list (t < count); features
 // [f_offset, f_offset + f_count) of the current pass, zero-padded to NC.
-template <int NC>
+template <int NC, int Size>
 __device__ __forceinline__ void stage_gaussian(const BlendInputs& in, int64_t entry, int t,
-                                               int f_offset, int f_count, Batch<NC>& b) {
+                                               int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
   b.id[t] = g;
   b.xy[t] = make_float2(in.means2d[2 * g], in.means2d[2 * g + 1]);

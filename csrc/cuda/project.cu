@@ -16,8 +16,8 @@ __device__ Camera load_camera(const DeviceCamera& c) {
 // Bit 0: viewmat unusable (non-finite, last row not [0, 0, 0, 1]); bit 1: K
 // unusable (non-finite, not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0).
 __device__ int32_t camera_status(const DeviceCamera& c) {
-  bool view_ok = c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f &&
-                 c.viewmat[15] == 1.f;
+  bool view_ok =
+      c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f && c.viewmat[15] == 1.f;
   for (int i = 0; i < 16; ++i) view_ok = view_ok && isfinite(c.viewmat[i]);
   bool k_ok = c.K[0] > 0.f && c.K[4] > 0.f && c.K[1] == 0.f && c.K[3] == 0.f && c.K[6] == 0.f &&
               c.K[7] == 0.f && c.K[8] == 1.f;
