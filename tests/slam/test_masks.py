@@ -27,9 +27,10 @@ def pixels(rows):
 # --- M_obs -----------------------------------------------------------------------------------
 
 # tau_obs = 0.5, outlier factor 10. Candidates (valid, alpha > tau) have depth errors
-# .01 .01 .02 .01 .5 .09 .01: median .01, so errors < .1 pass. The four invalid pixels
-# render at 2 m where nothing was measured (error 2): were they counted in the median it
-# would become .09 and the .5 outlier would pass.
+# .01 .01 .02 .01 .5 .09 .01: median .01, so errors < .1 pass. The eight invalid pixels
+# under an opaque map render 2 m where nothing was measured (error 2): were they counted in
+# the median (over all pixels or over alpha > tau) it would become .09 and the .5 outlier
+# would pass.
 OBS_CASES = [
     # measured, alpha, rendered, in M_obs
     (D, 0.75, D + 0.01, True),
@@ -41,10 +42,7 @@ OBS_CASES = [
     (D, 0.75, D + 0.01, True),
     (D, 0.25, D + 0.01, False),  # not observed: alpha below tau
     (D, 0.50, D + 0.01, False),  # alpha == tau is not "> tau"
-    (0.0, 0.75, D, False),  # invalid depth: never, whatever the render
-    (0.0, 0.75, D, False),
-    (0.0, 0.75, D, False),
-    (0.0, 0.75, D, False),
+    *[(0.0, 0.75, D, False)] * 8,  # invalid depth: never, whatever the render
     (0.0, 0.00, 0.0, False),
 ]
 

@@ -98,14 +98,29 @@ def test_the_map_is_frozen_during_tracking(mapped):
 
 
 def test_the_returned_pose_is_the_best_evaluated_one(mapped):
+    """With 20x the learning rates the 15 steps overshoot: the last iterate is not the best.
+
+    keep_best_pose returns the pose whose loss is best_loss; without it the last evaluated
+    iterate comes back (measured: loss 195 against the best 120).
+    """
     field, decoder, frame, cfg, ignore = mapped
-    s = settings(cfg, iterations=15)
     start = perturb_pose(frame.gt_c2w, 0.015, 1.0, 0)
-    result = track_frame(field, decoder, frame, start, s, ignore)
-    assert result.best_loss <= result.first_loss
-    with torch.no_grad():
-        again = tracking_loss(field, decoder, frame, invert_rigid(result.c2w).float(), s, ignore)
-    assert float(again) == pytest.approx(result.best_loss, rel=1e-3)
+    losses = {}
+    for keep_best in (True, False):
+        s = settings(cfg, iterations=15, keep_best_pose=keep_best, lr_rotation=8e-3,
+                     lr_translation=4e-2)  # fmt: skip
+        result = track_frame(field, decoder, frame, start, s, ignore)
+        assert result.best_loss <= result.first_loss
+        viewmat = invert_rigid(result.c2w).float()
+        with torch.no_grad():
+            losses[keep_best] = (
+                result.best_loss,
+                float(tracking_loss(field, decoder, frame, viewmat, s, ignore)),
+            )
+    best, at_returned = losses[True]
+    assert at_returned == pytest.approx(best, rel=1e-3)
+    assert losses[False][0] == pytest.approx(best)  # the same steps either way
+    assert losses[False][1] > 1.2 * best
 
 
 @pytest.mark.parametrize("keep_best", [True, False])
