@@ -13,6 +13,8 @@ import shutil
 import sys
 from pathlib import Path
 
+import torch
+
 from gs3lam.config import ConfigError, dump_config, load_config
 from gs3lam.datasets.factory import open_sequence
 from gs3lam.eval.run_eval import evaluate_run
@@ -79,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
     dump_config(cfg, run_dir / "config.yaml")
     logging.getLogger("gs3lam").setLevel(cfg.run.log_level.upper())
     seed_everything(cfg.run.seed)
+    if cfg.run.deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
     device = resolve_device(cfg.run.device)
     sequence = open_sequence(cfg.data)
     slam = Slam(cfg, sequence, device)

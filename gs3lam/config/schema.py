@@ -576,7 +576,9 @@ class RunConfig(_Section):
     )
     seed: int = _field(0, "Seed of every random generator (torch, numpy, Python).")
     deterministic: bool = _field(
-        False, "Ask torch for deterministic algorithms (slower on CUDA, same results each run)."
+        False,
+        "Ask torch for deterministic algorithms. The CPU rasterizer is deterministic anyway; "
+        "the CUDA backward sums with atomics and stays run-to-run noisy at float precision.",
     )
     output_dir: str = _field("outputs", "Folder the run writes its results into.", "DESIGN §5")
     checkpoint_every: int = _field(
@@ -602,20 +604,11 @@ class EvalConfig(_Section):
 
     _path: ClassVar[str] = "eval"
 
-    enabled: bool = _field(True, "Compute metrics.json and plots at the end of the run.")
+    # LPIPS, SSIM and plots come with the evaluation suite (gs3lam-eval), not yet here.
+    enabled: bool = _field(True, "Compute metrics.json at the end of the run.")
     every: int = _field(
         5, "Evaluate rendering metrics on every every-th frame (the authors' protocol: 5)."
     )
-    lpips: bool = _field(
-        True,
-        "Compute LPIPS when its weights are available locally (never downloaded).",
-        "DESIGN §5",
-    )
-    lpips_weights: Optional[str] = _field(
-        None, "Path of local LPIPS weights; null = the lpips package's own copy, if installed."
-    )
-    plots: bool = _field(True, "Write PNG plots (trajectory, per-frame metrics, semantics).")
-    save_renders: bool = _field(False, "Also write the rendered images of evaluated frames.")
 
     def _validate(self) -> None:
         self._at_least("every", 1)

@@ -4,11 +4,11 @@
 data:
   dataset: demo
 tracking:
-  iterations: 20
+  iterations: 40
 expansion:
   tau_unobs: 0.1  # synthetic, exact depth: like Replica
 mapping:
   iterations: 30
-  first_frame_iterations: 200
+  first_frame_iterations: 500
 run:
   output_dir: outputs/demo

@@ -21,14 +21,18 @@ def evaluate_run(slam, every: int = 1) -> dict:
     if all(g is not None for g in gt_list) and len(gt_list) >= 2:
         gt = np.stack(gt_list)
         ate = absolute_trajectory_error(est, gt, align=True)
-        raw = absolute_trajectory_error(est, gt, align=False)
+        # The estimate starts at the identity: put its first pose on the ground truth's.
+        anchored = gt[0] @ np.linalg.inv(est[0]) @ est
+        raw = absolute_trajectory_error(anchored, gt, align=False)
         metrics["ate_rmse_cm"] = 100 * ate.rmse
         metrics["ate_rmse_unaligned_cm"] = 100 * raw.rmse
         descriptions["ate_rmse_cm"] = (
             "RMSE of camera centres after the rigid (rotation + translation, no scale) alignment "
             "of the estimated to the ground-truth trajectory, over all frames (evo_ape -a)."
         )
-        descriptions["ate_rmse_unaligned_cm"] = "The same without alignment."
+        descriptions["ate_rmse_unaligned_cm"] = (
+            "The same without alignment, the estimate's first pose placed on the ground truth's."
+        )
     psnrs, l1s = [], []
     conf = None
     frames = list(range(0, len(s.poses), max(1, every)))

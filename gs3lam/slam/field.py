@@ -7,6 +7,7 @@ quaternions) and activated for rendering, as in 3DGS.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import torch
 
@@ -117,6 +118,18 @@ def make_optimizer(
     return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
 
 
+@dataclass(frozen=True)
+class InitSettings:
+    """How new Gaussians start (paper §3.3): the defaults are the paper's."""
+
+    opacity_logit: float = 0.0  # opacity 0.5
+    scale_factor: float = 1.0  # scale = factor * d / f
+    feature_range: tuple[float, float] = (-0.5 / SH_C0, 0.5 / SH_C0)
+
+
+PAPER_INIT = InitSettings()
+
+
 def gaussians_from_pixels(
     rgb: torch.Tensor,
     depth: torch.Tensor,
@@ -126,11 +139,13 @@ def gaussians_from_pixels(
     n_features: int,
     isotropic: bool,
     generator: torch.Generator | None = None,
+    init: InitSettings = PAPER_INIT,
 ) -> dict[str, torch.Tensor]:
-    """One Gaussian per pixel of mask [H, W] (which must have valid depth), paper §3.2.
+    """One Gaussian per pixel of mask [H, W] (which must have valid depth), paper §3.3.
 
-    Mean at the back-projected depth, the pixel's colour, opacity 0.5, scale
-    d / f (f the mean focal length), identity rotation, random features.
+    Mean at the back-projected depth, the pixel's colour, the initial opacity,
+    scale factor * d / f (f the mean focal length), identity rotation, features
+    uniform in init.feature_range.
     """
     v, u = torch.nonzero(mask, as_tuple=True)
     d = depth[v, u]
@@ -138,15 +153,16 @@ def gaussians_from_pixels(
     cam = torch.stack([(u.to(d.dtype) - cx) * d / fx, (v.to(d.dtype) - cy) * d / fy, d], dim=-1)
     means = cam @ c2w[:3, :3].T + c2w[:3, 3]
     n = means.shape[0]
-    log_scale = torch.log(d / (0.5 * (fx + fy)))[:, None]
+    log_scale = torch.log(init.scale_factor * d / (0.5 * (fx + fy)))[:, None]
     quats = torch.zeros(n, 4, dtype=d.dtype, device=d.device)
     quats[:, 0] = 1.0
+    low, high = init.feature_range
     rand = torch.rand(n, n_features, generator=generator, dtype=d.dtype, device="cpu")
     return {
         "means": means,
         "log_scales": log_scale if isotropic else log_scale.expand(n, 3).clone(),
         "quats": quats,
-        "opacity_logits": torch.zeros(n, dtype=d.dtype, device=d.device),
+        "opacity_logits": torch.full((n,), init.opacity_logit, dtype=d.dtype, device=d.device),
         "colors": rgb[v, u].to(d.dtype),
-        "features": ((rand - 0.5) / SH_C0).to(d.device),
+        "features": (low + (high - low) * rand).to(d.device),
     }

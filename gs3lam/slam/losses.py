@@ -37,9 +37,14 @@ def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: floa
 
 
 def semantic_cross_entropy(
-    logits: torch.Tensor, labels: torch.Tensor, mask: torch.Tensor, ignore_index: int | None
+    logits: torch.Tensor,
+    labels: torch.Tensor,
+    mask: torch.Tensor,
+    ignore_index: int | None,
+    normalize: bool = True,
 ) -> torch.Tensor:
-    """Per-pixel cross-entropy divided by ln K, [H, W] (0 outside mask or on ignored labels).
+    """Per-pixel cross-entropy, [H, W] (0 outside mask or on ignored labels), divided by
+    ln K when `normalize` (so a uniform prediction costs 1 whatever K is).
 
     logits [H, W, K], labels [H, W] int64, mask [H, W] bool.
     """
@@ -48,7 +53,7 @@ def semantic_cross_entropy(
     ce = torch.zeros(labels.shape, dtype=logits.dtype, device=logits.device)
     if keep.any():
         ce[keep] = F.cross_entropy(logits[keep], labels[keep], reduction="none")
-    return ce / math.log(max(k, 2))
+    return ce / math.log(max(k, 2)) if normalize else ce
 
 
 def depth_adaptive_scale_regularization(

@@ -10,7 +10,13 @@ from dataclasses import dataclass
 
 import torch
 
-from gs3lam.slam.field import SGField, gaussians_from_pixels, make_optimizer
+from gs3lam.slam.field import (
+    PAPER_INIT,
+    InitSettings,
+    SGField,
+    gaussians_from_pixels,
+    make_optimizer,
+)
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
 from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cross_entropy, ssim
@@ -49,6 +55,7 @@ class MappingSettings:
     prune_opacity: float
     prune_big_scale: float  # x scene radius
     prune_small_scale: float  # x scene radius
+    normalize_ce: bool = True  # divide the cross-entropy by ln K
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,7 @@ def expand(
     c2w: torch.Tensor,
     s: ExpansionSettings,
     generator: torch.Generator,
+    init: InitSettings = PAPER_INIT,
 ) -> int:
     """Adds one Gaussian per valid pixel of M_unobs at the tracked pose; returns the count."""
     if not s.enabled:
@@ -100,7 +108,7 @@ def expand(
         return 0
     new = gaussians_from_pixels(
         frame.rgb, frame.depth, mask, frame.K, c2w.to(torch.float32).to(field.device),
-        field.params["features"].shape[1], field.isotropic, generator,
+        field.params["features"].shape[1], field.isotropic, generator, init,
     )  # fmt: skip
     field.append(new)
     return int(mask.sum())
@@ -138,7 +146,9 @@ def mapping_loss(
     loss = s.weight_color * color
     loss = loss + s.weight_depth * ((r.depth - frame.depth).abs() * m).sum() / n_valid
     if semantics:
-        ce = semantic_cross_entropy(decoder(r.features), frame.labels, valid, ignore_index)
+        ce = semantic_cross_entropy(
+            decoder(r.features), frame.labels, valid, ignore_index, s.normalize_ce
+        )
         loss = loss + s.weight_semantic * ce.sum() / n_valid
     if s.dsr:
         loss = loss + depth_adaptive_scale_regularization(
@@ -185,5 +195,6 @@ def map_frame(
         value = float(loss.detach())
         first = value if it == 0 else first
         last = value
+    optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
     elapsed = time.perf_counter() - start
     return MappingResult(first, last, pruned, elapsed / max(1, iterations))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from gs3lam.config import Config
+from gs3lam.slam.field import InitSettings
 from gs3lam.slam.mapping import ExpansionSettings, MappingSettings
 from gs3lam.slam.tracking import TrackingSettings
 
@@ -20,6 +21,7 @@ def tracking_settings(cfg: Config) -> TrackingSettings:
         depth_outlier_factor=t.depth_outlier_factor,
         use_observed_mask=t.use_observed_mask,
         keep_best_pose=t.keep_best_pose,
+        normalize_ce=cfg.semantics.normalize_ce,
     )
 
 
@@ -65,4 +67,14 @@ def mapping_settings(cfg: Config) -> MappingSettings:
         prune_opacity=m.prune_min_opacity,
         prune_big_scale=m.prune_max_scale_ratio,
         prune_small_scale=m.prune_min_scale_ratio,
+        normalize_ce=cfg.semantics.normalize_ce,
+    )
+
+
+def init_settings(cfg: Config) -> InitSettings:
+    m = cfg.model
+    return InitSettings(
+        opacity_logit=m.init_opacity_logit,
+        scale_factor=m.init_scale_factor,
+        feature_range=tuple(m.feature_init_range),
     )

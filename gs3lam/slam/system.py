@@ -21,7 +21,12 @@ from gs3lam.slam.keyframes import Keyframe
 from gs3lam.slam.mapping import MappingResult, expand, map_frame
 from gs3lam.slam.pose import predict_constant_velocity
 from gs3lam.slam.render import SemanticDecoder
-from gs3lam.slam.settings import expansion_settings, mapping_settings, tracking_settings
+from gs3lam.slam.settings import (
+    expansion_settings,
+    init_settings,
+    mapping_settings,
+    tracking_settings,
+)
 from gs3lam.slam.tracking import track_frame
 
 logger = logging.getLogger(__name__)
@@ -85,6 +90,7 @@ class Slam:
         self.track = tracking_settings(cfg)
         self.expansion = expansion_settings(cfg)
         self.mapping = mapping_settings(cfg)
+        self.init = init_settings(cfg)
         self.num_classes = cfg.semantics.num_classes or sequence.num_classes
         self.semantic = cfg.semantics.enabled and self.num_classes > 0
         self.K = np.asarray(sequence.K, dtype=np.float64)
@@ -121,7 +127,7 @@ class Slam:
         s.scene_radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
         params = gaussians_from_pixels(
             frame.rgb, frame.depth, valid, frame.K, c2w.to(torch.float32).to(self.device),
-            cfg.model.n_features, cfg.model.isotropic, s.generator,
+            cfg.model.n_features, cfg.model.isotropic, s.generator, self.init,
         )  # fmt: skip
         s.field = SGField(params)
         if self.semantic:
@@ -150,7 +156,7 @@ class Slam:
                                   self.sequence.ignore_index)  # fmt: skip
             s.poses.append(tracked.c2w)
             track_loss, track_ms = tracked.best_loss, 1e3 * tracked.seconds_per_iteration
-            added = expand(s.field, frame, tracked.c2w, self.expansion, s.generator)
+            added = expand(s.field, frame, tracked.c2w, self.expansion, s.generator, self.init)
             mapped = map_frame(
                 s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
                 cfg.mapping.iterations, s.scene_radius, s.generator, self.sequence.ignore_index,

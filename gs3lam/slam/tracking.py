@@ -27,6 +27,7 @@ class TrackingSettings:
     depth_outlier_factor: float  # depth errors above this x median are left out
     use_observed_mask: bool  # False: the "w/o M_obs" ablation (all valid-depth pixels)
     keep_best_pose: bool  # False: keep the last iterate instead of the lowest-loss one
+    normalize_ce: bool = True  # divide the cross-entropy by ln K
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ def observed_mask(
         mask &= render_alpha > tau_obs
     err = (render_depth - depth).abs()
     if mask.any():
-        mask &= err < outlier_factor * err[mask].median()
+        mask &= err <= outlier_factor * err[mask].median()
     return mask
 
 
@@ -74,7 +75,9 @@ def tracking_loss(
     loss = s.weight_color * ((r.color - frame.rgb).abs().sum(-1) * m).sum()
     loss = loss + s.weight_depth * ((r.depth - frame.depth).abs() * m).sum()
     if semantics:
-        ce = semantic_cross_entropy(decoder(r.features), frame.labels, mask, ignore_index)
+        ce = semantic_cross_entropy(
+            decoder(r.features), frame.labels, mask, ignore_index, s.normalize_ce
+        )
         loss = loss + s.weight_semantic * ce.sum()
     return loss
 
