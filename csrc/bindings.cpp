@@ -75,11 +75,10 @@ PYBIND11_MODULE(_C, m) {
       [](int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic, Ptr viewmat, Ptr K, int width,
          int height, float near_plane, float far_plane, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr tiles_touched, int num_threads) {
-        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
-                                            as<const float>(scales), isotropic};
-        const gs3lam::cpu::ProjectOutputs out{as<float>(means2d), as<float>(conics),
-                                              as<float>(depths), as<int32_t>(radii),
-                                              as<int64_t>(tiles_touched)};
+        const gs3lam::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                       as<const float>(scales), isotropic};
+        const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
+                                         as<int32_t>(radii), as<int64_t>(tiles_touched)};
         gs3lam::cpu::project_forward(
             g, host_camera(viewmat, K, width, height, near_plane, far_plane), out, num_threads);
       },
@@ -89,7 +88,7 @@ PYBIND11_MODULE(_C, m) {
       "bin_gaussians_cpu",
       [](int64_t n, Ptr means2d, Ptr depths, Ptr radii, int width, int height, int64_t n_isect,
          Ptr sorted_ids, Ptr tile_starts, int num_threads) {
-        const gs3lam::cpu::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
+        const gs3lam::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
         gs3lam::cpu::bin_gaussians(n, as<const float>(means2d), as<const float>(depths),
                                    as<const int32_t>(radii), image_only_camera(width, height),
                                    n_isect, out, num_threads);
@@ -102,16 +101,15 @@ PYBIND11_MODULE(_C, m) {
          Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts,
          Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
          int num_threads) {
-        const gs3lam::cpu::BlendInputs in{
-            as<const float>(means2d),      as<const float>(conics),
-            as<const float>(depths),       as<const int32_t>(radii),
-            as<const float>(opacities),    as<const float>(colors),
-            as<const float>(features),     n_features,
-            as<const float>(background),   as<const int32_t>(sorted_ids),
-            as<const int64_t>(tile_starts)};
-        const gs3lam::cpu::BlendOutputs out{as<float>(out_color), as<float>(out_features),
-                                            as<float>(out_depth), as<float>(out_transmittance),
-                                            as<int32_t>(out_n_contrib)};
+        const gs3lam::BlendInputs in{as<const float>(means2d),      as<const float>(conics),
+                                     as<const float>(depths),       as<const int32_t>(radii),
+                                     as<const float>(opacities),    as<const float>(colors),
+                                     as<const float>(features),     n_features,
+                                     as<const float>(background),   as<const int32_t>(sorted_ids),
+                                     as<const int64_t>(tile_starts)};
+        const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
+                                       as<float>(out_depth), as<float>(out_transmittance),
+                                       as<int32_t>(out_n_contrib)};
         gs3lam::cpu::blend_forward(image_only_camera(width, height), in, out, num_threads);
       },
       nogil);
@@ -123,20 +121,18 @@ PYBIND11_MODULE(_C, m) {
          Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
          Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
          Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only, int num_threads) {
-        const gs3lam::cpu::BlendInputs in{
-            as<const float>(means2d),      as<const float>(conics),
-            as<const float>(depths),       as<const int32_t>(radii),
-            as<const float>(opacities),    as<const float>(colors),
-            as<const float>(features),     n_features,
-            as<const float>(background),   as<const int32_t>(sorted_ids),
-            as<const int64_t>(tile_starts)};
-        const gs3lam::cpu::BlendGradients up{as<const float>(up_color),
-                                             as<const float>(up_features),
-                                             as<const float>(up_depth), as<const float>(up_alpha)};
-        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
-                                                   as<float>(d_depths),     as<float>(d_opacities),
-                                                   as<float>(d_colors),     as<float>(d_features),
-                                                   as<float>(d_background), geometry_only};
+        const gs3lam::BlendInputs in{as<const float>(means2d),      as<const float>(conics),
+                                     as<const float>(depths),       as<const int32_t>(radii),
+                                     as<const float>(opacities),    as<const float>(colors),
+                                     as<const float>(features),     n_features,
+                                     as<const float>(background),   as<const int32_t>(sorted_ids),
+                                     as<const int64_t>(tile_starts)};
+        const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
+                                        as<const float>(up_depth), as<const float>(up_alpha)};
+        const gs3lam::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
+                                              as<float>(d_depths),     as<float>(d_opacities),
+                                              as<float>(d_colors),     as<float>(d_features),
+                                              as<float>(d_background), geometry_only};
         gs3lam::cpu::blend_backward(image_only_camera(width, height), n, in,
                                     as<const float>(transmittance), as<const int32_t>(n_contrib),
                                     up, out, num_threads);
@@ -148,12 +144,12 @@ PYBIND11_MODULE(_C, m) {
       [](int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic, Ptr viewmat, Ptr K, int width,
          int height, float near_plane, float far_plane, Ptr radii, Ptr up_means2d, Ptr up_conics,
          Ptr up_depths, Ptr d_means, Ptr d_quats, Ptr d_scales, Ptr d_viewmat, int num_threads) {
-        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
-                                            as<const float>(scales), isotropic};
-        const gs3lam::cpu::ProjectGradients up{
-            as<const float>(up_means2d), as<const float>(up_conics), as<const float>(up_depths)};
-        const gs3lam::cpu::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
-                                                     as<float>(d_scales), as<float>(d_viewmat)};
+        const gs3lam::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                       as<const float>(scales), isotropic};
+        const gs3lam::ProjectGradients up{as<const float>(up_means2d), as<const float>(up_conics),
+                                          as<const float>(up_depths)};
+        const gs3lam::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
+                                                as<float>(d_scales), as<float>(d_viewmat)};
         gs3lam::cpu::project_backward(g,
                                       host_camera(viewmat, K, width, height, near_plane, far_plane),
                                       as<const int32_t>(radii), up, out, num_threads);

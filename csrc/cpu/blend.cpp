@@ -36,11 +36,11 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
   for (int64_t k = begin; k < end && active > 0; ++k) {
     if (k + kPrefetchDistance < end) prefetch_gaussian(in, in.sorted_ids[k + kPrefetchDistance]);
     const int32_t g = in.sorted_ids[k];
-    const float u = in.means2d[2 * g], v = in.means2d[2 * g + 1];
-    const Sym2 conic{in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]};
-    const float opacity = in.opacities[g];
-    const LocalRange l = gaussian_range(b, u, v, in.radii[g], conic);
-    const uint32_t span = column_mask(l);
+    const TileGaussian tg = load_tile_gaussian(in, b, g);
+    const float u = tg.u, v = tg.v, opacity = tg.opacity;
+    const Sym2 conic = tg.conic;
+    const LocalRange& l = tg.range;
+    const uint32_t span = tg.span;
     bool gathered = false;
     for (int ly = l.ly0; ly < l.ly1; ++ly) {
       uint32_t todo = s.row_active[ly] & span;

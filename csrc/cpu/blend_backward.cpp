@@ -74,11 +74,11 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     }
     if (k >= kPrefetchDistance) prefetch_gaussian(in, in.sorted_ids[begin + k - kPrefetchDistance]);
     const int32_t gid = in.sorted_ids[begin + k];
-    const float u = in.means2d[2 * gid], v = in.means2d[2 * gid + 1];
-    const Sym2 conic{in.conics[3 * gid], in.conics[3 * gid + 1], in.conics[3 * gid + 2]};
-    const float opacity = in.opacities[gid];
-    const LocalRange l = gaussian_range(b, u, v, in.radii[gid], conic);
-    const uint32_t span = column_mask(l);
+    const TileGaussian tg = load_tile_gaussian(in, b, gid);
+    const float u = tg.u, v = tg.v, opacity = tg.opacity;
+    const Sym2 conic = tg.conic;
+    const LocalRange& l = tg.range;
+    const uint32_t span = tg.span;
     bool touched = false;
     float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;
     for (int ly = l.ly0; ly < l.ly1; ++ly) {

@@ -117,6 +117,26 @@ inline int lowest_bit(uint32_t m) {
 #endif
 }
 
+// One Gaussian of a tile's list, as the blending passes read it.
+struct TileGaussian {
+  float u, v;  // 2D mean
+  Sym2 conic;
+  float opacity;
+  LocalRange range;  // its pixels in this tile
+  uint32_t span;     // column bits of range
+};
+
+inline TileGaussian load_tile_gaussian(const BlendInputs& in, const TileBox& b, int32_t g) {
+  TileGaussian t;
+  t.u = in.means2d[2 * g];
+  t.v = in.means2d[2 * g + 1];
+  t.conic = {in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]};
+  t.opacity = in.opacities[g];
+  t.range = gaussian_range(b, t.u, t.v, in.radii[g], t.conic);
+  t.span = column_mask(t.range);
+  return t;
+}
+
 // Channels blended with the same weights: color (3), depth (1), features (C).
 inline int blend_channels(const BlendInputs& in) {
   return 4 + in.n_features;

@@ -41,9 +41,9 @@ gs3lam::cuda::DeviceCamera device_camera(Ptr viewmat, Ptr K, int width, int heig
   return {as<const float>(viewmat), as<const float>(K), width, height, near_plane, far_plane};
 }
 
-gs3lam::cpu::BlendInputs blend_inputs(Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
-                                      Ptr colors, Ptr features, int n_features, Ptr background,
-                                      Ptr sorted_ids, Ptr tile_starts) {
+gs3lam::BlendInputs blend_inputs(Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
+                                 Ptr colors, Ptr features, int n_features, Ptr background,
+                                 Ptr sorted_ids, Ptr tile_starts) {
   return {as<const float>(means2d),      as<const float>(conics),
           as<const float>(depths),       as<const int32_t>(radii),
           as<const float>(opacities),    as<const float>(colors),
@@ -66,11 +66,10 @@ void bind_cuda(py::module_& m) {
          Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d,
          Ptr conics, Ptr depths, Ptr radii, Ptr tiles_touched, Ptr status) {
         DeviceGuard guard(device);
-        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
-                                            as<const float>(scales), isotropic};
-        const gs3lam::cpu::ProjectOutputs out{as<float>(means2d), as<float>(conics),
-                                              as<float>(depths), as<int32_t>(radii),
-                                              as<int64_t>(tiles_touched)};
+        const gs3lam::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                       as<const float>(scales), isotropic};
+        const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
+                                         as<int32_t>(radii), as<int64_t>(tiles_touched)};
         cu::project_forward(g, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
                             as<int32_t>(status), as_stream(stream));
       },
@@ -115,9 +114,9 @@ void bind_cuda(py::module_& m) {
          Ptr sorted_ids, Ptr tile_starts, Ptr out_color, Ptr out_features, Ptr out_depth,
          Ptr out_transmittance, Ptr out_n_contrib) {
         DeviceGuard guard(device);
-        const gs3lam::cpu::BlendOutputs out{as<float>(out_color), as<float>(out_features),
-                                            as<float>(out_depth), as<float>(out_transmittance),
-                                            as<int32_t>(out_n_contrib)};
+        const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
+                                       as<float>(out_depth), as<float>(out_transmittance),
+                                       as<int32_t>(out_n_contrib)};
         cu::blend_forward(width, height,
                           blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
                                        n_features, background, sorted_ids, tile_starts),
@@ -133,13 +132,12 @@ void bind_cuda(py::module_& m) {
          Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
          Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
-        const gs3lam::cpu::BlendGradients up{as<const float>(up_color),
-                                             as<const float>(up_features),
-                                             as<const float>(up_depth), as<const float>(up_alpha)};
-        const gs3lam::cpu::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
-                                                   as<float>(d_depths),     as<float>(d_opacities),
-                                                   as<float>(d_colors),     as<float>(d_features),
-                                                   as<float>(d_background), geometry_only};
+        const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
+                                        as<const float>(up_depth), as<const float>(up_alpha)};
+        const gs3lam::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),
+                                              as<float>(d_depths),     as<float>(d_opacities),
+                                              as<float>(d_colors),     as<float>(d_features),
+                                              as<float>(d_background), geometry_only};
         cu::blend_backward(width, height,
                            blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
                                         n_features, background, sorted_ids, tile_starts),
@@ -155,12 +153,12 @@ void bind_cuda(py::module_& m) {
          Ptr up_means2d, Ptr up_conics, Ptr up_depths, Ptr d_means, Ptr d_quats, Ptr d_scales,
          Ptr d_viewmat) {
         DeviceGuard guard(device);
-        const gs3lam::cpu::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
-                                            as<const float>(scales), isotropic};
-        const gs3lam::cpu::ProjectGradients up{
-            as<const float>(up_means2d), as<const float>(up_conics), as<const float>(up_depths)};
-        const gs3lam::cpu::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
-                                                     as<float>(d_scales), as<float>(d_viewmat)};
+        const gs3lam::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
+                                       as<const float>(scales), isotropic};
+        const gs3lam::ProjectGradients up{as<const float>(up_means2d), as<const float>(up_conics),
+                                          as<const float>(up_depths)};
+        const gs3lam::ProjectInputGradients out{as<float>(d_means), as<float>(d_quats),
+                                                as<float>(d_scales), as<float>(d_viewmat)};
         cu::project_backward(g, device_camera(viewmat, K, width, height, near_plane, far_plane),
                              as<const int32_t>(radii), up, out, as_stream(stream));
       },

@@ -30,18 +30,7 @@ __global__ void project_forward_kernel(GaussianInputs g, DeviceCamera dcam, Proj
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i == 0) status[0] = camera_status(dcam);
   if (i >= g.n) return;
-  const Camera cam = load_camera(dcam);
-  const int scale_dim = g.isotropic ? 1 : 3;
-  const ProjectedGaussian p = project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i,
-                                               g.scales + scale_dim * i, g.isotropic);
-  out.means2d[2 * i] = p.mean2d.x;
-  out.means2d[2 * i + 1] = p.mean2d.y;
-  out.conics[3 * i] = p.conic.a;
-  out.conics[3 * i + 1] = p.conic.b;
-  out.conics[3 * i + 2] = p.conic.c;
-  out.depths[i] = p.depth;
-  out.radii[i] = p.radius;
-  out.tiles_touched[i] = tile_rect(cam, p.mean2d, p.radius).count();
+  project_one(g, load_camera(dcam), out, i);
 }
 
 // Per-Gaussian input gradients, and the pose gradient reduced in the block
@@ -51,35 +40,7 @@ __global__ void project_backward_kernel(GaussianInputs g, DeviceCamera dcam, con
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   float pose[12];
   for (int k = 0; k < 12; ++k) pose[k] = 0.f;
-  if (i < g.n) {
-    const int scale_dim = g.isotropic ? 1 : 3;
-    float* d_mean = out.means + 3 * i;
-    float* d_quat = out.quats + 4 * i;
-    float* d_scale = out.scales + scale_dim * i;
-    if (radii[i] <= 0) {
-      for (int k = 0; k < 3; ++k) d_mean[k] = 0.f;
-      for (int k = 0; k < 4; ++k) d_quat[k] = 0.f;
-      for (int k = 0; k < scale_dim; ++k) d_scale[k] = 0.f;
-    } else {
-      const Camera cam = load_camera(dcam);
-      ProjectedGradient pg;
-      pg.mean2d = {up.means2d[2 * i], up.means2d[2 * i + 1]};
-      pg.conic = {up.conics[3 * i], up.conics[3 * i + 1], up.conics[3 * i + 2]};
-      pg.depth = up.depths[i];
-      const ProjectionInputGradient r = project_gaussian_backward(
-          cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, g.isotropic, pg);
-      d_mean[0] = r.mean.x;
-      d_mean[1] = r.mean.y;
-      d_mean[2] = r.mean.z;
-      for (int k = 0; k < 4; ++k) d_quat[k] = r.quat[k];
-      for (int k = 0; k < scale_dim; ++k) d_scale[k] = r.scale[k];
-      const float t[3] = {r.viewmat_t.x, r.viewmat_t.y, r.viewmat_t.z};
-      for (int row = 0; row < 3; ++row) {
-        for (int col = 0; col < 3; ++col) pose[row * 4 + col] = r.viewmat_R.m[row][col];
-        pose[row * 4 + 3] = t[row];
-      }
-    }
-  }
+  if (i < g.n) project_backward_one(g, load_camera(dcam), radii, up, out, i, pose);
   __shared__ float partial[kThreads / 32][12];
   const int lane = threadIdx.x % 32, warp = threadIdx.x / 32;
   for (int k = 0; k < 12; ++k) {

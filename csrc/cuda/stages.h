@@ -7,18 +7,9 @@
 
 #include <cstdint>
 
-#include "../cpu/stages.h"  // the stage input/output structs are shared
+#include "../core/stage_io.h"  // the stage input/output structs are shared
 
 namespace gs3lam::cuda {
-
-using cpu::BlendGradients;
-using cpu::BlendInputGradients;
-using cpu::BlendInputs;
-using cpu::BlendOutputs;
-using cpu::GaussianInputs;
-using cpu::ProjectGradients;
-using cpu::ProjectInputGradients;
-using cpu::ProjectOutputs;
 
 // The camera is read on the device from viewmat [4, 4] and K [3, 3], so no
 // host copy (and no sync) is needed. `status` [1] receives 1 when the camera

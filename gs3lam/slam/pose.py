@@ -8,19 +8,12 @@ from __future__ import annotations
 
 import torch
 
+from gs3lam.rasterizer.reference import quat_to_rotmat as unit_quat_to_rotmat
+
 
 def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
     """[..., 4] (w, x, y, z), any norm -> [..., 3, 3]; differentiable."""
-    q = q / q.norm(dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+    return unit_quat_to_rotmat(q / q.norm(dim=-1, keepdim=True))
 
 
 def rotmat_to_quat(R: torch.Tensor) -> torch.Tensor:

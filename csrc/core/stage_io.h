@@ -1,0 +1,145 @@
+// The inputs and outputs of every rasterizer stage (raw pointers with their
+// shapes), shared by the CPU and CUDA backends, and the per-Gaussian bodies of
+// the projection stages, so both backends run the very same code per element.
+#pragma once
+
+#include <cstdint>
+
+#include "bin.h"
+#include "camera.h"
+#include "common.h"
+#include "project.h"
+
+namespace gs3lam {
+
+// Inputs of every stage that reads Gaussians.
+struct GaussianInputs {
+  int64_t n;
+  const float* means;   // [N, 3] world
+  const float* quats;   // [N, 4] (w, x, y, z), any norm
+  const float* scales;  // [N, 3], or [N, 1] when isotropic
+  bool isotropic;
+};
+
+struct ProjectOutputs {
+  float* means2d;          // [N, 2] pixels
+  float* conics;           // [N, 3] inverse 2D covariance (a, b, c)
+  float* depths;           // [N] camera z
+  int32_t* radii;          // [N] pixels, 0 = culled
+  int64_t* tiles_touched;  // [N]
+};
+
+// Per-Gaussian gradients reaching the projection from the blending backward.
+struct ProjectGradients {
+  const float* means2d;  // [N, 2]
+  const float* conics;   // [N, 3]
+  const float* depths;   // [N]
+};
+
+struct ProjectInputGradients {
+  float* means;    // [N, 3]
+  float* quats;    // [N, 4]
+  float* scales;   // [N, 3] or [N, 1]
+  float* viewmat;  // [4, 4], row 3 stays zero
+};
+
+// Per-tile front-to-back lists (equal depths in Gaussian order).
+struct TileBins {
+  int32_t* sorted_ids;   // [n_isect] Gaussian index of each tile entry
+  int64_t* tile_starts;  // [n_tiles + 1] offsets into sorted_ids
+};
+
+// What the blending stages read per Gaussian.
+struct BlendInputs {
+  const float* means2d;     // [N, 2]
+  const float* conics;      // [N, 3]
+  const float* depths;      // [N]
+  const int32_t* radii;     // [N]
+  const float* opacities;   // [N]
+  const float* colors;      // [N, 3]
+  const float* features;    // [N, C] (may be null when C = 0)
+  int n_features;           // C
+  const float* background;  // [3]
+  const int32_t* sorted_ids;
+  const int64_t* tile_starts;
+};
+
+struct BlendOutputs {
+  float* color;          // [H, W, 3]
+  float* features;       // [H, W, C]
+  float* depth;          // [H, W]
+  float* transmittance;  // [H, W] final T; alpha = 1 - T
+  int32_t* n_contrib;    // [H, W] entries of the tile list up to the last contributor
+};
+
+struct BlendGradients {   // upstream, dL/d(output)
+  const float* color;     // [H, W, 3]
+  const float* features;  // [H, W, C]
+  const float* depth;     // [H, W]
+  const float* alpha;     // [H, W]
+};
+
+struct BlendInputGradients {
+  float* means2d;     // [N, 2]
+  float* conics;      // [N, 3]
+  float* depths;      // [N]
+  float* opacities;   // [N]
+  float* colors;      // [N, 3]
+  float* features;    // [N, C]
+  float* background;  // [3]
+  // Only means2d, conics and depths are wanted (camera tracking): the others
+  // are neither computed nor written.
+  bool geometry_only;
+};
+
+// Projects Gaussian i and stores its outputs.
+GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
+                           int64_t i) {
+  const int scale_dim = g.isotropic ? 1 : 3;
+  const ProjectedGaussian p = project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i,
+                                               g.scales + scale_dim * i, g.isotropic);
+  out.means2d[2 * i] = p.mean2d.x;
+  out.means2d[2 * i + 1] = p.mean2d.y;
+  out.conics[3 * i] = p.conic.a;
+  out.conics[3 * i + 1] = p.conic.b;
+  out.conics[3 * i + 2] = p.conic.c;
+  out.depths[i] = p.depth;
+  out.radii[i] = p.radius;
+  out.tiles_touched[i] = tile_rect(cam, p.mean2d, p.radius).count();
+}
+
+// Stores the input gradients of Gaussian i (zeros when it was culled) and adds
+// its share of the camera-pose gradient, row-major [3, 4], to pose.
+template <typename Acc>
+GS3LAM_HD void project_backward_one(const GaussianInputs& g, const Camera& cam,
+                                    const int32_t* radii, const ProjectGradients& up,
+                                    const ProjectInputGradients& out, int64_t i, Acc* pose) {
+  const int scale_dim = g.isotropic ? 1 : 3;
+  float* d_mean = out.means + 3 * i;
+  float* d_quat = out.quats + 4 * i;
+  float* d_scale = out.scales + scale_dim * i;
+  if (radii[i] <= 0) {
+    for (int k = 0; k < 3; ++k) d_mean[k] = 0.0f;
+    for (int k = 0; k < 4; ++k) d_quat[k] = 0.0f;
+    for (int k = 0; k < scale_dim; ++k) d_scale[k] = 0.0f;
+    return;
+  }
+  ProjectedGradient pg;
+  pg.mean2d = {up.means2d[2 * i], up.means2d[2 * i + 1]};
+  pg.conic = {up.conics[3 * i], up.conics[3 * i + 1], up.conics[3 * i + 2]};
+  pg.depth = up.depths[i];
+  const ProjectionInputGradient r = project_gaussian_backward(
+      cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, g.isotropic, pg);
+  d_mean[0] = r.mean.x;
+  d_mean[1] = r.mean.y;
+  d_mean[2] = r.mean.z;
+  for (int k = 0; k < 4; ++k) d_quat[k] = r.quat[k];
+  for (int k = 0; k < scale_dim; ++k) d_scale[k] = r.scale[k];
+  const float t[3] = {r.viewmat_t.x, r.viewmat_t.y, r.viewmat_t.z};
+  for (int row = 0; row < 3; ++row) {
+    for (int col = 0; col < 3; ++col) pose[row * 4 + col] += r.viewmat_R.m[row][col];
+    pose[row * 4 + 3] += t[row];
+  }
+}
+
+}  // namespace gs3lam
