@@ -9,13 +9,7 @@ import torch
 from gs3lam.rasterizer import stages
 from gs3lam.rasterizer._native import check_cuda_device
 from gs3lam.rasterizer.function import RasterizeGaussians
-from gs3lam.rasterizer.validation import (
-    check_camera,
-    check_clip_planes,
-    check_device,
-    check_image_size,
-    check_tensor,
-)
+from gs3lam.rasterizer.validation import check_camera, check_inputs
 
 
 @dataclass(frozen=True)
@@ -73,45 +67,26 @@ def rasterize(
         ValueError: naming the argument, for a wrong shape, dtype, device, a
             non-finite camera or an invalid size.
     """
-    means = check_tensor("means", means, (None, 3))
-    n, device = means.shape[0], check_device("means", means)
-    quats = check_tensor("quats", quats, (n, 4), device=device)
-    scales = check_tensor("scales", scales, (n, None), device=device)
-    if scales.shape[1] not in (1, 3):
-        raise ValueError(f"scales must have shape [{n}, 3] or [{n}, 1], got {list(scales.shape)}")
-    if opacities is not None and isinstance(opacities, torch.Tensor) and opacities.dim() == 2:
-        opacities = check_tensor("opacities", opacities, (n, 1), device=device).squeeze(1)
-    opacities = check_tensor("opacities", opacities, (n,), device=device)
-    colors = check_tensor("colors", colors, (n, 3), device=device)
-    if features is None:
-        features = means.new_zeros(n, 0)
-    features = check_tensor("features", features, (n, None), device=device)
-    if background is None:
-        background = means.new_zeros(3)
-    background = check_tensor("background", background, (3,), device=device)
-    viewmat = check_tensor("viewmat", viewmat, (4, 4), device=device)
-    K = check_tensor("K", K, (3, 3), device=device)
-    width, height = check_image_size(width, height)
-    near, far = check_clip_planes(near, far)
-    if viewmat.is_cuda:
+    x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
+                     features, background, near, far)  # fmt: skip
+    if x.viewmat.is_cuda:
         # Checked on the device and reported with the intersection count, so
         # validation costs no extra host sync (stages.bin_gaussians).
-        check_cuda_device(viewmat.device.index)
+        check_cuda_device(x.viewmat.device.index)
     else:
-        check_camera(viewmat, K)
+        check_camera(x.viewmat, x.K)
 
-    cam = stages.Camera(
-        viewmat.detach().contiguous(), K.detach().contiguous(), width, height, near, far
-    )
+    cam = stages.Camera(x.viewmat.detach().contiguous(), x.K.detach().contiguous(), x.width,
+                        x.height, x.near, x.far)  # fmt: skip
     color, feats, depth, alpha, radii = RasterizeGaussians.apply(
-        means.contiguous(),
-        quats.contiguous(),
-        scales.contiguous(),
-        opacities.contiguous(),
-        colors.contiguous(),
-        features.contiguous(),
-        background.contiguous(),
-        viewmat,
+        x.means.contiguous(),
+        x.quats.contiguous(),
+        x.scales.contiguous(),
+        x.opacities.contiguous(),
+        x.colors.contiguous(),
+        x.features.contiguous(),
+        x.background.contiguous(),
+        x.viewmat,
         cam,
     )
     return RasterOutput(color=color, features=feats, depth=depth, alpha=alpha, radii=radii)

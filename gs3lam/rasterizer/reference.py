@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from gs3lam.rasterizer.api import RasterOutput
-from gs3lam.rasterizer.validation import check_clip_planes, check_image_size, check_tensor
+from gs3lam.rasterizer.validation import check_inputs
 
 # Mirror csrc/core/common.h.
 EWA_DILATION = 0.3
@@ -115,24 +115,12 @@ def rasterize_reference(
     far: float = 1e10,
 ) -> RasterOutput:
     """Same signature and outputs as :func:`gs3lam.rasterize`; float32 or float64."""
-    means = check_tensor("means", means, (None, 3), dtypes=_FLOATS)
-    n, dev, dt = means.shape[0], means.device, means.dtype
-    quats = check_tensor("quats", quats, (n, 4), device=dev, dtypes=(dt,))
-    scales = check_tensor("scales", scales, (n, None), device=dev, dtypes=(dt,))
-    if scales.shape[1] not in (1, 3):
-        raise ValueError(f"scales must have shape [{n}, 3] or [{n}, 1], got {list(scales.shape)}")
-    if isinstance(opacities, torch.Tensor):
-        opacities = opacities.reshape(-1)
-    opacities = check_tensor("opacities", opacities, (n,), device=dev, dtypes=(dt,))
-    colors = check_tensor("colors", colors, (n, 3), device=dev, dtypes=(dt,))
-    features = means.new_zeros(n, 0) if features is None else features
-    features = check_tensor("features", features, (n, None), device=dev, dtypes=(dt,))
-    background = means.new_zeros(3) if background is None else background
-    background = check_tensor("background", background, (3,), device=dev, dtypes=(dt,))
-    viewmat = check_tensor("viewmat", viewmat, (4, 4), device=dev, dtypes=(dt,))
-    K = check_tensor("K", K, (3, 3), device=dev, dtypes=(dt,))
-    width, height = check_image_size(width, height)
-    near, far = check_clip_planes(near, far)
+    x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
+                     features, background, near, far, means_dtypes=_FLOATS)  # fmt: skip
+    means, quats, scales, opacities, colors = x.means, x.quats, x.scales, x.opacities, x.colors
+    features, background, viewmat, K = x.features, x.background, x.viewmat, x.K
+    width, height, near, far = x.width, x.height, x.near, x.far
+    dt, dev = means.dtype, means.device
 
     means2d, conics, depths, radii = project_reference(
         means, quats, scales, viewmat, K, width, height, near, far

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 
@@ -86,3 +87,50 @@ def check_camera(viewmat: torch.Tensor, K: torch.Tensor) -> None:
         raise ValueError(f"K's focal lengths must be positive, got fx={k[0, 0]}, fy={k[1, 1]}")
     if not (k[0, 1] == 0 and torch.equal(k[2], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))):
         raise ValueError("K must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+
+
+@dataclass(frozen=True)
+class RasterInputs:
+    """The checked tensors of a rasterize() call (features [N, C] and background [3] filled in)."""
+
+    means: torch.Tensor
+    quats: torch.Tensor
+    scales: torch.Tensor
+    opacities: torch.Tensor  # [N]
+    colors: torch.Tensor
+    features: torch.Tensor
+    background: torch.Tensor
+    viewmat: torch.Tensor
+    K: torch.Tensor
+    width: int
+    height: int
+    near: float
+    far: float
+
+
+def check_inputs(
+    means, quats, scales, opacities, colors, viewmat, K, width, height, features, background,
+    near, far, means_dtypes: Sequence[torch.dtype] = (torch.float32,),
+) -> RasterInputs:  # fmt: skip
+    """Checks every argument of rasterize(); all tensors must share means' device and dtype."""
+    means = check_tensor("means", means, (None, 3), dtypes=means_dtypes)
+    n = means.shape[0]
+    kw = {"device": check_device("means", means), "dtypes": (means.dtype,)}
+    quats = check_tensor("quats", quats, (n, 4), **kw)
+    scales = check_tensor("scales", scales, (n, None), **kw)
+    if scales.shape[1] not in (1, 3):
+        raise ValueError(f"scales must have shape [{n}, 3] or [{n}, 1], got {list(scales.shape)}")
+    if isinstance(opacities, torch.Tensor) and opacities.dim() == 2:
+        opacities = check_tensor("opacities", opacities, (n, 1), **kw).squeeze(1)
+    opacities = check_tensor("opacities", opacities, (n,), **kw)
+    colors = check_tensor("colors", colors, (n, 3), **kw)
+    features = check_tensor("features", means.new_zeros(n, 0) if features is None else features,
+                            (n, None), **kw)  # fmt: skip
+    background = check_tensor("background", means.new_zeros(3) if background is None
+                              else background, (3,), **kw)  # fmt: skip
+    viewmat = check_tensor("viewmat", viewmat, (4, 4), **kw)
+    K = check_tensor("K", K, (3, 3), **kw)
+    width, height = check_image_size(width, height)
+    near, far = check_clip_planes(near, far)
+    return RasterInputs(means, quats, scales, opacities, colors, features, background, viewmat, K,
+                        width, height, near, far)  # fmt: skip
