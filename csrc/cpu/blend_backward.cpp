@@ -81,6 +81,9 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     const uint32_t span = tg.span;
     bool touched = false;
     float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;
+    // The row/bit walk is written out here and in blend.cpp on purpose: a shared
+    // helper taking a lambda measured 20 % slower (it was not inlined into the
+    // AVX2 clone).
     for (int ly = l.ly0; ly < l.ly1; ++ly) {
       uint32_t todo = s.row_active[ly] & span;
       if (!todo) continue;
