@@ -17,8 +17,8 @@ inline void check_launch(const char* what) {
   if (err == cudaErrorNoKernelImageForDevice || err == cudaErrorUnsupportedPtxVersion)
     msg +=
         ". This build has no kernels for this GPU: reinstall gs3lam from source on this machine "
-        "(pip install --no-binary gs3lam gs3lam, or pip install . in a checkout) so nvcc "
-        "targets it, or set CMAKE_CUDA_ARCHITECTURES to include its compute capability.";
+        "(pip install . in a checkout) so nvcc targets it, or list its compute capability in "
+        "GS3LAM_CUDA_ARCHITECTURES.";
   throw std::runtime_error(msg);
 }
 
