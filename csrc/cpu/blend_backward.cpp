@@ -20,9 +20,11 @@ constexpr double kBufferBudgetBytes = 1024.0 * 1024.0 * 1024.0;
 
 struct BackwardScratch {
   std::vector<float> up_ch;  // [256, n_ch] dL/d(channel) per pixel
-  std::vector<float> acc;    // [256, n_ch] blend of what lies behind, per pixel
   std::vector<float> vals, d_vals;
   float T[kTilePixels], T_final[kTilePixels], alpha_minus_bg[kTilePixels];
+  // dL/d(channels) . (blend of the channels behind the current entry): all the
+  // backward needs of that blend, so it is kept as one number per pixel.
+  float behind[kTilePixels];
   int32_t last[kTilePixels];
   int order[kTilePixels];          // tile pixels by decreasing n_contrib
   uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
@@ -40,7 +42,6 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
-  std::fill(s.acc.begin(), s.acc.end(), 0.0f);
   int n_pix = 0;
   for (int ly = 0; ly < b.h; ++ly)
     for (int lx = 0; lx < b.w; ++lx) {
@@ -51,6 +52,7 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
       g[3] = up.depth[pix];
       for (int c = 0; c < C; ++c) g[4 + c] = up.features[C * pix + c];
       s.T[p] = s.T_final[p] = transmittance[pix];
+      s.behind[p] = 0.0f;
       const float bg_dot =
           g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
       // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
@@ -104,18 +106,16 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
         s.T[p] /= one_minus;
         const float w = alpha * s.T[p];
         const float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
-        float* a = s.acc.data() + static_cast<size_t>(p) * n_ch;
-        float d_alpha = 0.0f;
         if (geometry_only) {
           s.d_vals[3] += w * g[3];  // the depth channel: z feeds the pose gradient
         } else {
           for (int c = 0; c < n_ch; ++c) s.d_vals[c] += w * g[c];
         }
-        for (int c = 0; c < n_ch; ++c) {
-          d_alpha += (s.vals[c] - a[c]) * g[c];
-          a[c] = alpha * s.vals[c] + one_minus * a[c];
-        }
-        d_alpha = d_alpha * s.T[p] + s.alpha_minus_bg[p] * s.T_final[p] / one_minus;
+        float vals_dot_g = 0.0f;
+        for (int c = 0; c < n_ch; ++c) vals_dot_g += s.vals[c] * g[c];
+        const float d_alpha =
+            (vals_dot_g - s.behind[p]) * s.T[p] + s.alpha_minus_bg[p] * s.T_final[p] / one_minus;
+        s.behind[p] = alpha * vals_dot_g + one_minus * s.behind[p];
         const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy, d_alpha);
         d_mean[0] += ag.mean2d.x;
         d_mean[1] += ag.mean2d.y;
@@ -162,7 +162,6 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     const int me = thread_index();
     BackwardScratch scratch;
     scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
-    scratch.acc.resize(static_cast<size_t>(kTilePixels) * n_ch);
     scratch.vals.resize(n_ch);
     scratch.d_vals.resize(n_ch);
     for (double& v : scratch.background) v = 0.0;
