@@ -68,9 +68,9 @@ __global__ void __launch_bounds__(kBlockPixels)
   __syncthreads();
 
   float T = T_final;
-  float acc[kCh];  // blend of the channels behind the current entry
-#pragma unroll
-  for (int c = 0; c < kCh; ++c) acc[c] = 0.0f;
+  // g . (blend of the channels behind the current entry): all the backward
+  // needs of that blend, so one register instead of kCh.
+  float behind = 0.0f;
 
   for (int64_t stop = max_last; stop > 0; stop -= kBatch) {
     const int64_t first = stop > kBatch ? stop - kBatch : 0;  // list indices [first, stop)
@@ -100,15 +100,14 @@ __global__ void __launch_bounds__(kBlockPixels)
         const float one_minus = 1.0f - s.alpha;
         T /= one_minus;
         const float w = s.alpha * T;
-        float d_alpha = 0.0f;
+        float vals_dot_g = 0.0f;
 #pragma unroll
         for (int c = 0; c < kCh; ++c) {
-          const float v = batch.ch[k][c];
           d_ch[c] = w * g[c];
-          d_alpha += (v - acc[c]) * g[c];
-          acc[c] = s.alpha * v + one_minus * acc[c];
+          vals_dot_g += batch.ch[k][c] * g[c];
         }
-        d_alpha = d_alpha * T + alpha_minus_bg * T_final / one_minus;
+        const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final / one_minus;
+        behind = s.alpha * vals_dot_g + one_minus * behind;
         ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
       }
       float* sum = sums[k];
