@@ -12,6 +12,7 @@
 #include "core/camera.h"
 #include "cpu/parallel.h"
 #include "cpu/stages.h"
+#include "pointers.h"
 
 namespace py = pybind11;
 using gs3lam::Camera;
@@ -19,14 +20,11 @@ using gs3lam::Camera;
 #ifdef GS3LAM_WITH_CUDA
 void bind_cuda(py::module_& m);  // cuda/bindings_cuda.cpp
 #endif
-using Ptr = std::uintptr_t;
+using gs3lam::bind::as;
+using gs3lam::bind::blend_inputs;
+using gs3lam::bind::Ptr;
 
 namespace {
-
-template <typename T>
-T* as(Ptr p) {
-  return reinterpret_cast<T*>(p);
-}
 
 Camera host_camera(Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane) {
   return gs3lam::make_camera(as<const float>(viewmat), as<const float>(K), width, height,
@@ -101,12 +99,9 @@ PYBIND11_MODULE(_C, m) {
          Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts,
          Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
          int num_threads) {
-        const gs3lam::BlendInputs in{as<const float>(means2d),      as<const float>(conics),
-                                     as<const float>(depths),       as<const int32_t>(radii),
-                                     as<const float>(opacities),    as<const float>(colors),
-                                     as<const float>(features),     n_features,
-                                     as<const float>(background),   as<const int32_t>(sorted_ids),
-                                     as<const int64_t>(tile_starts)};
+        const gs3lam::BlendInputs in =
+            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
+                         background, sorted_ids, tile_starts);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
@@ -121,12 +116,9 @@ PYBIND11_MODULE(_C, m) {
          Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
          Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
          Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only, int num_threads) {
-        const gs3lam::BlendInputs in{as<const float>(means2d),      as<const float>(conics),
-                                     as<const float>(depths),       as<const int32_t>(radii),
-                                     as<const float>(opacities),    as<const float>(colors),
-                                     as<const float>(features),     n_features,
-                                     as<const float>(background),   as<const int32_t>(sorted_ids),
-                                     as<const int64_t>(tile_starts)};
+        const gs3lam::BlendInputs in =
+            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
+                         background, sorted_ids, tile_starts);
         const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
                                         as<const float>(up_depth), as<const float>(up_alpha)};
         const gs3lam::BlendInputGradients out{as<float>(d_means2d),    as<float>(d_conics),

@@ -7,17 +7,15 @@
 #include <cstdint>
 #include <string>
 
+#include "../pointers.h"
 #include "stages.h"
 
 namespace py = pybind11;
-using Ptr = std::uintptr_t;
+using gs3lam::bind::as;
+using gs3lam::bind::blend_inputs;
+using gs3lam::bind::Ptr;
 
 namespace {
-
-template <typename T>
-T* as(Ptr p) {
-  return reinterpret_cast<T*>(p);
-}
 
 cudaStream_t as_stream(Ptr s) {
   return reinterpret_cast<cudaStream_t>(s);
@@ -39,17 +37,6 @@ class DeviceGuard {
 gs3lam::cuda::DeviceCamera device_camera(Ptr viewmat, Ptr K, int width, int height,
                                          float near_plane, float far_plane) {
   return {as<const float>(viewmat), as<const float>(K), width, height, near_plane, far_plane};
-}
-
-gs3lam::BlendInputs blend_inputs(Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
-                                 Ptr colors, Ptr features, int n_features, Ptr background,
-                                 Ptr sorted_ids, Ptr tile_starts) {
-  return {as<const float>(means2d),      as<const float>(conics),
-          as<const float>(depths),       as<const int32_t>(radii),
-          as<const float>(opacities),    as<const float>(colors),
-          as<const float>(features),     n_features,
-          as<const float>(background),   as<const int32_t>(sorted_ids),
-          as<const int64_t>(tile_starts)};
 }
 
 }  // namespace
