@@ -21,6 +21,11 @@ def main() -> None:
     p.add_argument("--res", default="1200x680")
     p.add_argument("--iters", type=int, default=20)
     p.add_argument("--json", default="bench_results/profile_stages.json")
+    p.add_argument(
+        "--kernels",
+        action="store_true",
+        help="also print per-kernel GPU times of forward+backward (torch.profiler)",
+    )
     a = p.parse_args()
     import gs3lam
     from gs3lam.bench.boxroom import make_boxroom
@@ -104,6 +109,8 @@ def main() -> None:
         for _ in range(a.iters):
             gs3lam.rasterize(**kw)
         res["host ms per forward call (incl. sync)"] = 1e3 * (time.perf_counter() - t) / a.iters
+    if a.kernels and cuda:
+        print_kernel_table(kw, a.iters)
     res["intersections"] = int(bins.sorted_ids.numel())
     res["visible"] = int((proj.radii > 0).sum())
     res["mean n_contrib"] = float(bl.n_contrib.float().mean())
@@ -111,6 +118,29 @@ def main() -> None:
         print(f"{k:42s} {v:10.3f}" if isinstance(v, float) else f"{k:42s} {v:10d}")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=2))
+
+
+def print_kernel_table(kw: dict, iters: int) -> None:
+    """Per-kernel device time of `iters` forward+backward calls (CUPTI sees our kernels too)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    import gs3lam
+
+    leaves = {k: v.detach().requires_grad_(True) if torch.is_tensor(v) and v.is_floating_point()
+              and k not in ("K",) else v for k, v in kw.items()}  # fmt: skip
+
+    def step():
+        out = gs3lam.rasterize(**leaves)
+        loss = sum(t.abs().mean() for t in (out.color, out.features, out.depth, out.alpha))
+        loss.backward()
+
+    step()
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
+        for _ in range(iters):
+            step()
+        torch.cuda.synchronize()
+    print(prof.key_averages().table(sort_by="cuda_time_total", row_limit=25))
 
 
 if __name__ == "__main__":
