@@ -61,7 +61,9 @@ def main() -> None:
         return out, sorted(times)[len(times) // 2]
 
     res = {}
-    proj, res["project"] = timed(lambda: stages.project(s.means, s.quats, s.scales, cam))
+    proj, res["project"] = timed(
+        lambda: stages.project(s.means, s.quats, s.scales, s.opacities, cam)
+    )
     bins, res["bin (scan, sync, keys, sort, ranges)"] = timed(
         lambda: stages.bin_gaussians(proj, cam)
     )

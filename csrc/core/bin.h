@@ -10,26 +10,97 @@ namespace gs3lam {
 // Inclusive tile range [x0, x1] x [y0, y1]; empty when x0 > x1 or y0 > y1.
 struct TileRect {
   int x0, y0, x1, y1;
-  GS3LAM_HD int count() const { return (x1 < x0 || y1 < y0) ? 0 : (x1 - x0 + 1) * (y1 - y0 + 1); }
 };
 
-// Tiles holding a pixel centre within `radius` (per axis) of the 2D mean.
-// The 3-sigma ellipse tested per pixel lies inside this square, so the set of
-// pixels a Gaussian touches does not depend on the tiling.
-GS3LAM_HD TileRect tile_rect(const Camera& cam, Vec2 mean2d, int radius) {
-  TileRect rect{0, 0, -1, -1};
-  if (radius <= 0) return rect;
+// The pixels a Gaussian can contribute to: q(d) = d^T conic d <= limit for
+// d = pixel centre - mean2d, where the limit is the 3-sigma cut (q <= 9) or,
+// when tighter, alpha >= 1/255 (opacity * exp(-q / 2) >= 1/255). A Gaussian
+// is listed only in the tiles that hold such a pixel: no pixel's value changes,
+// but faint and elongated Gaussians leave most of their 3-sigma square.
+// Every test errs towards listing (rounding margins), never towards dropping.
+struct Footprint {
+  Vec2 mean;
+  Sym2 conic;
+  float limit;     // on q; negative when the Gaussian contributes nowhere
+  float px0, px1;  // pixel-centre range of the bounding box, inclusive
+  float py0, py1;
+  TileRect rect;  // tiles of that box
+};
+
+// q bound from the opacity; 1e-3 in log space (0.1 % of alpha) covers the
+// rounding of exp in the blend. NaN opacity keeps the 3-sigma cut alone.
+GS3LAM_HD float footprint_limit(float opacity) {
+  const float alpha_limit = 2.0f * (logf(opacity / kAlphaMin) + 1e-3f);
+  return fminf(-2.0f * kMaxPowerCut, alpha_limit);
+}
+
+// Per-axis half extent of the ellipse q <= limit (sqrt(limit * cov_xx) with
+// cov = conic^-1), never beyond the projection's radius.
+GS3LAM_HD float footprint_half_extent(float limit, float cov_axis, float radius) {
+  const float h = sqrtf(limit * cov_axis) * 1.0001f + 1e-3f;
+  return h < radius ? h : radius;  // NaN (degenerate conic): the radius
+}
+
+GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float opacity,
+                              int radius) {
+  Footprint f{mean2d, conic, footprint_limit(opacity), 0, -1, 0, -1, {0, 0, -1, -1}};
+  if (radius <= 0 || !(f.limit >= 0.0f)) return f;
+  const float det = conic.a * conic.c - conic.b * conic.b;
   const float r = static_cast<float>(radius);
-  const float px0 = fmaxf(ceilf(mean2d.x - r), 0.0f);
-  const float px1 = fminf(floorf(mean2d.x + r), static_cast<float>(cam.width - 1));
-  const float py0 = fmaxf(ceilf(mean2d.y - r), 0.0f);
-  const float py1 = fminf(floorf(mean2d.y + r), static_cast<float>(cam.height - 1));
-  if (!(px0 <= px1 && py0 <= py1)) return rect;
-  rect.x0 = static_cast<int>(px0) / kTileSize;
-  rect.x1 = static_cast<int>(px1) / kTileSize;
-  rect.y0 = static_cast<int>(py0) / kTileSize;
-  rect.y1 = static_cast<int>(py1) / kTileSize;
-  return rect;
+  const float hx = footprint_half_extent(f.limit, conic.c / det, r);
+  const float hy = footprint_half_extent(f.limit, conic.a / det, r);
+  f.px0 = fmaxf(ceilf(mean2d.x - hx), 0.0f);
+  f.px1 = fminf(floorf(mean2d.x + hx), static_cast<float>(cam.width - 1));
+  f.py0 = fmaxf(ceilf(mean2d.y - hy), 0.0f);
+  f.py1 = fminf(floorf(mean2d.y + hy), static_cast<float>(cam.height - 1));
+  if (!(f.px0 <= f.px1 && f.py0 <= f.py1)) return f;
+  f.rect = {static_cast<int>(f.px0) / kTileSize, static_cast<int>(f.py0) / kTileSize,
+            static_cast<int>(f.px1) / kTileSize, static_cast<int>(f.py1) / kTileSize};
+  return f;
+}
+
+// q at offset (dx, dy) minus a rounding allowance relative to its terms, <= limit.
+GS3LAM_HD bool footprint_within(const Footprint& f, float dx, float dy) {
+  const float xx = f.conic.a * dx * dx, yy = f.conic.c * dy * dy, xy = 2.0f * f.conic.b * dx * dy;
+  return xx + xy + yy - 1e-5f * (xx + fabsf(xy) + yy) <= f.limit;
+}
+
+// Whether the ellipse meets the box [x0, x1] x [y0, y1] of pixel centres: the
+// minimum of the convex q over the box is at the mean when the box holds it,
+// else on an edge, where it is a 1-D quadratic minimum clamped to the edge.
+GS3LAM_HD bool footprint_touches(const Footprint& f, float x0, float x1, float y0, float y1) {
+  const float dx0 = x0 - f.mean.x, dx1 = x1 - f.mean.x;
+  const float dy0 = y0 - f.mean.y, dy1 = y1 - f.mean.y;
+  if (dx0 <= 0.0f && dx1 >= 0.0f && dy0 <= 0.0f && dy1 >= 0.0f) return true;
+  const float a = f.conic.a, b = f.conic.b, c = f.conic.c;
+  if (!(a > 0.0f && c > 0.0f)) return true;  // not an ellipse: keep every tile
+  const float dxs[2] = {dx0, dx1}, dys[2] = {dy0, dy1};
+  for (int e = 0; e < 2; ++e) {
+    if (footprint_within(f, dxs[e], clampf(-b * dxs[e] / c, dy0, dy1))) return true;
+    if (footprint_within(f, clampf(-b * dys[e] / a, dx0, dx1), dys[e])) return true;
+  }
+  return false;
+}
+
+// Calls fn(tile id) for every tile the footprint touches, row by row.
+template <typename Fn>
+GS3LAM_HD void for_each_tile(const Camera& cam, const Footprint& f, Fn&& fn) {
+  const int tiles_x = cam.tiles_x();
+  for (int ty = f.rect.y0; ty <= f.rect.y1; ++ty) {
+    const float y0 = fmaxf(static_cast<float>(ty * kTileSize), f.py0);
+    const float y1 = fminf(static_cast<float>(ty * kTileSize + kTileSize - 1), f.py1);
+    for (int tx = f.rect.x0; tx <= f.rect.x1; ++tx) {
+      const float x0 = fmaxf(static_cast<float>(tx * kTileSize), f.px0);
+      const float x1 = fminf(static_cast<float>(tx * kTileSize + kTileSize - 1), f.px1);
+      if (footprint_touches(f, x0, x1, y0, y1)) fn(ty * tiles_x + tx);
+    }
+  }
+}
+
+GS3LAM_HD int64_t footprint_tile_count(const Camera& cam, const Footprint& f) {
+  int64_t count = 0;
+  for_each_tile(cam, f, [&](int) { ++count; });
+  return count;
 }
 
 // Positive floats order like their bit patterns; depths are >= near > 0.

@@ -19,6 +19,9 @@ struct GaussianInputs {
   const float* quats;   // [N, 4] (w, x, y, z), any norm
   const float* scales;  // [N, 3], or [N, 1] when isotropic
   bool isotropic;
+  // [N] activated; only the projection forward reads it (which tiles a
+  // Gaussian can reach). May be null elsewhere.
+  const float* opacities = nullptr;
 };
 
 struct ProjectOutputs {
@@ -105,7 +108,8 @@ GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const Pro
   out.conics[3 * i + 2] = p.conic.c;
   out.depths[i] = p.depth;
   out.radii[i] = p.radius;
-  out.tiles_touched[i] = tile_rect(cam, p.mean2d, p.radius).count();
+  out.tiles_touched[i] =
+      footprint_tile_count(cam, footprint(cam, p.mean2d, p.conic, g.opacities[i], p.radius));
 }
 
 // Stores the input gradients of Gaussian i (zeros when it was culled) and adds

@@ -35,23 +35,23 @@ std::vector<int32_t> visible_by_depth(int64_t n, const float* depths, const int3
 // that order: every tile list comes out front to back. Threads own contiguous
 // chunks of the depth order (static schedule) and write after lower threads,
 // so the result does not depend on timing.
-void bin_gaussians(int64_t n, const float* means2d, const float* depths, const int32_t* radii,
-                   const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads) {
+void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
+                   const float* depths, const int32_t* radii, const Camera& cam, int64_t n_isect,
+                   const TileBins& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   const std::vector<int32_t> order = visible_by_depth(n, depths, radii);
   const int64_t n_visible = static_cast<int64_t>(order.size());
   std::vector<int64_t> counts(static_cast<size_t>(num_threads) * n_tiles, 0);
-  auto rect_of = [&](int32_t i) {
-    return tile_rect(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, radii[i]);
+  auto footprint_of = [&](int32_t i) {
+    const Sym2 conic{conics[3 * i], conics[3 * i + 1], conics[3 * i + 2]};
+    return footprint(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, conic, opacities[i], radii[i]);
   };
 #pragma omp parallel num_threads(num_threads)
   {
     int64_t* mine = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
     for (int64_t k = 0; k < n_visible; ++k) {
-      const TileRect r = rect_of(order[k]);
-      for (int ty = r.y0; ty <= r.y1; ++ty)
-        for (int tx = r.x0; tx <= r.x1; ++tx) ++mine[ty * cam.tiles_x() + tx];
+      for_each_tile(cam, footprint_of(order[k]), [&](int tile) { ++mine[tile]; });
     }
   }
   // Exclusive offsets per (tile, thread), tiles major.
@@ -72,9 +72,7 @@ void bin_gaussians(int64_t n, const float* means2d, const float* depths, const i
 #pragma omp for schedule(static)
     for (int64_t k = 0; k < n_visible; ++k) {
       const int32_t i = order[k];
-      const TileRect r = rect_of(i);
-      for (int ty = r.y0; ty <= r.y1; ++ty)
-        for (int tx = r.x0; tx <= r.x1; ++tx) out.sorted_ids[cursor[ty * cam.tiles_x() + tx]++] = i;
+      for_each_tile(cam, footprint_of(i), [&](int tile) { out.sorted_ids[cursor[tile]++] = i; });
     }
   }
 }

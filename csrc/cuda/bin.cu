@@ -18,22 +18,24 @@ __device__ Camera image_camera(int width, int height) {
   return cam;
 }
 
-// Gaussian i writes its entries at [offsets[i] - count, offsets[i]) in tile
+// Gaussian i writes its entries at [offsets[i - 1], offsets[i]) in tile
 // order, so equal keys stay in Gaussian order through the stable sort.
-__global__ void emit_keys_kernel(int64_t n, const float* means2d, const float* depths,
-                                 const int32_t* radii, const int64_t* offsets, int width,
+__global__ void emit_keys_kernel(int64_t n, FootprintInputs in, const int64_t* offsets, int width,
                                  int height, uint64_t* keys, int32_t* ids) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i >= n || radii[i] <= 0) return;
+  if (i >= n || in.radii[i] <= 0) return;
   const Camera cam = image_camera(width, height);
-  const TileRect r = tile_rect(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, radii[i]);
-  int64_t at = offsets[i] - r.count();
-  const int tiles_x = cam.tiles_x();
-  for (int ty = r.y0; ty <= r.y1; ++ty)
-    for (int tx = r.x0; tx <= r.x1; ++tx, ++at) {
-      keys[at] = tile_depth_key(static_cast<uint32_t>(ty * tiles_x + tx), depths[i]);
-      ids[at] = static_cast<int32_t>(i);
-    }
+  const Sym2 conic{in.conics[3 * i], in.conics[3 * i + 1], in.conics[3 * i + 2]};
+  const Footprint f = footprint(cam, Vec2{in.means2d[2 * i], in.means2d[2 * i + 1]}, conic,
+                                in.opacities[i], in.radii[i]);
+  // The projection counted the same tiles, so they end exactly at offsets[i].
+  int64_t at = i == 0 ? 0 : offsets[i - 1];
+  const float depth = in.depths[i];
+  for_each_tile(cam, f, [&](int tile) {
+    keys[at] = tile_depth_key(static_cast<uint32_t>(tile), depth);
+    ids[at] = static_cast<int32_t>(i);
+    ++at;
+  });
 }
 
 // Entry i opens every tile between the previous entry's tile and its own.
@@ -69,12 +71,11 @@ void scan_tiles(int64_t n, const int64_t* tiles_touched, int64_t* offsets, void*
   check_launch("prefix sum");
 }
 
-void emit_keys(int64_t n, const float* means2d, const float* depths, const int32_t* radii,
-               const int64_t* offsets, int width, int height, uint64_t* keys, int32_t* ids,
-               cudaStream_t stream) {
+void emit_keys(int64_t n, const FootprintInputs& in, const int64_t* offsets, int width, int height,
+               uint64_t* keys, int32_t* ids, cudaStream_t stream) {
   if (n == 0) return;
-  emit_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-      n, means2d, depths, radii, offsets, width, height, keys, ids);
+  emit_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, in, offsets, width, height,
+                                                                     keys, ids);
   check_launch("key emission");
 }
 

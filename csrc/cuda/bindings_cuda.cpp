@@ -50,11 +50,13 @@ void bind_cuda(py::module_& m) {
   m.def(
       "project_forward_cuda",
       [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
-         Ptr viewmat, Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d,
-         Ptr conics, Ptr depths, Ptr radii, Ptr tiles_touched, Ptr status) {
+         Ptr opacities, Ptr viewmat, Ptr K, int width, int height, float near_plane,
+         float far_plane, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr tiles_touched,
+         Ptr status) {
         DeviceGuard guard(device);
-        const gs3lam::GaussianInputs g{n, as<const float>(means), as<const float>(quats),
-                                       as<const float>(scales), isotropic};
+        const gs3lam::GaussianInputs g{
+            n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
+            isotropic, as<const float>(opacities)};
         const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
         cu::project_forward(g, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
@@ -78,14 +80,16 @@ void bind_cuda(py::module_& m) {
   });
   m.def(
       "bin_gaussians_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr depths, Ptr radii, Ptr offsets,
-         int width, int height, int64_t n_isect, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr ids_sorted,
-         Ptr temp, size_t temp_bytes, Ptr tile_starts) {
+      [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
+         Ptr radii, Ptr offsets, int width, int height, int64_t n_isect, Ptr keys, Ptr keys_sorted,
+         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
-        cu::emit_keys(n, as<const float>(means2d), as<const float>(depths),
-                      as<const int32_t>(radii), as<const int64_t>(offsets), width, height,
-                      as<uint64_t>(keys), as<int32_t>(ids), s);
+        const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
+                                     as<const float>(opacities), as<const float>(depths),
+                                     as<const int32_t>(radii)};
+        cu::emit_keys(n, fp, as<const int64_t>(offsets), width, height, as<uint64_t>(keys),
+                      as<int32_t>(ids), s);
         cu::sort_keys(n_isect, width, height, as<const uint64_t>(keys), as<uint64_t>(keys_sorted),
                       as<const int32_t>(ids), as<int32_t>(ids_sorted), as<void>(temp), temp_bytes,
                       s);

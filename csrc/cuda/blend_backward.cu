@@ -6,23 +6,31 @@ namespace gs3lam::cuda {
 
 namespace {
 
-// Gradient components per Gaussian, in this order in the shared sums.
-constexpr int kGradMean = 0, kGradConic = 2, kGradOpacity = 5, kGradColor = 6, kGradDepth = 9,
+// Gradient components per Gaussian, in this order in the shared sums; the
+// geometry (what tracking needs) comes first.
+constexpr int kGradMean = 0, kGradConic = 2, kGradDepth = 5, kGradOpacity = 6, kGradColor = 7,
               kGradFeature = 10;
+
+constexpr int next_pow2(int v) {
+  return v <= 1 ? 1 : 2 * next_pow2((v + 1) / 2);
+}
 
 // One block per tile, one thread per pixel, back to front over the tile's list
 // (the transmittance recovered by division). All threads walk the same entries
-// in lockstep: each Gaussian's gradient is summed across the warp with
-// shuffles, the warps' sums meet in shared memory, and each batch ends with one
-// global atomicAdd per touched Gaussian and component (not one per warp).
-template <int NC>
+// in lockstep: each Gaussian's gradient components are summed across the warp
+// with one reduce-scatter, the warps' sums meet in shared memory, and each
+// batch ends with one global atomicAdd per touched Gaussian and component.
+// kGeometryOnly (camera tracking) sums mean2d, conic and depth only.
+template <int NC, bool kGeometryOnly>
 __global__ void __launch_bounds__(kBlockPixels)
     blend_backward_kernel(int width, int height, BlendInputs in, const float* transmittance,
                           const int32_t* n_contrib, BlendGradients up, BlendInputGradients out,
                           int f_offset, int f_count, bool base_pass) {
   constexpr int kBatch = backward_batch_size<NC>();
   constexpr int kCh = 4 + NC;
-  constexpr int kGrads = kGradFeature + NC;
+  constexpr int kGrads = kGeometryOnly ? kGradOpacity : kGradFeature + NC;
+  constexpr int kChunk = kGrads >= 32 ? 32 : next_pow2(kGrads);
+  constexpr int kPadded = (kGrads + kChunk - 1) / kChunk * kChunk;
   __shared__ Batch<NC, kBatch> batch;
   __shared__ float sums[kBatch][kGrads];
   __shared__ int max_last;
@@ -31,10 +39,8 @@ __global__ void __launch_bounds__(kBlockPixels)
   const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
   const int lane = threadIdx.x % 32;
-  const bool geometry = out.geometry_only;
-  // Tracking needs mean2d, conic and depth only; a feature pass has no colour or depth.
-  const bool want_opacity = !geometry, want_color = base_pass && !geometry;
-  const bool want_depth = base_pass, want_features = !geometry;
+  // A feature pass has no colour or depth.
+  const bool want_color = base_pass && !kGeometryOnly;
 
   // Upstream gradient of every blended channel; colour, depth, alpha and the
   // background belong to the base pass only.
@@ -92,52 +98,41 @@ __global__ void __launch_bounds__(kBlockPixels)
       const bool contributes = s.alpha > 0.0f;
       if (!__any_sync(0xffffffffu, contributes)) continue;
 
-      float d_ch[kCh];
-      AlphaGradient ag{{0.f, 0.f}, {0.f, 0.f, 0.f}, 0.f};
+      float v[kPadded];
 #pragma unroll
-      for (int c = 0; c < kCh; ++c) d_ch[c] = 0.0f;
+      for (int c = 0; c < kPadded; ++c) v[c] = 0.0f;
       if (contributes) {
         const float one_minus = 1.0f - s.alpha;
         T /= one_minus;
         const float w = s.alpha * T;
         float vals_dot_g = 0.0f;
 #pragma unroll
-        for (int c = 0; c < kCh; ++c) {
-          d_ch[c] = w * g[c];
-          vals_dot_g += batch.ch[k][c] * g[c];
-        }
+        for (int c = 0; c < kCh; ++c) vals_dot_g += batch.ch[k][c] * g[c];
         const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final / one_minus;
         behind = s.alpha * vals_dot_g + one_minus * behind;
-        ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
-      }
-      float* sum = sums[k];
-      const float geo[5] = {ag.mean2d.x, ag.mean2d.y, ag.conic.a, ag.conic.b, ag.conic.c};
+        const AlphaGradient ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
+        v[kGradMean] = ag.mean2d.x;
+        v[kGradMean + 1] = ag.mean2d.y;
+        v[kGradConic] = ag.conic.a;
+        v[kGradConic + 1] = ag.conic.b;
+        v[kGradConic + 2] = ag.conic.c;
+        v[kGradDepth] = w * g[3];
+        if (!kGeometryOnly) {
+          v[kGradOpacity] = ag.opacity;
 #pragma unroll
-      for (int c = 0; c < 5; ++c) {
-        const float r = warp_sum(geo[c]);
-        if (lane == 0) atomicAdd(sum + kGradMean + c, r);
-      }
-      if (want_opacity) {
-        const float r = warp_sum(ag.opacity);
-        if (lane == 0) atomicAdd(sum + kGradOpacity, r);
-      }
-      if (want_color) {
+          for (int c = 0; c < 3; ++c) v[kGradColor + c] = w * g[c];
 #pragma unroll
-        for (int c = 0; c < 3; ++c) {
-          const float r = warp_sum(d_ch[c]);
-          if (lane == 0) atomicAdd(sum + kGradColor + c, r);
+          for (int c = 0; c < NC; ++c) v[kGradFeature + c] = w * g[4 + c];
         }
       }
-      if (want_depth) {
-        const float r = warp_sum(d_ch[3]);
-        if (lane == 0) atomicAdd(sum + kGradDepth, r);
-      }
-      if (want_features) {
 #pragma unroll
-        for (int c = 0; c < NC; ++c) {
-          const float r = warp_sum(d_ch[4 + c]);
-          if (lane == 0) atomicAdd(sum + kGradFeature + c, r);
-        }
+      for (int base = 0; base < kPadded; base += kChunk) {
+        float chunk[kChunk];
+#pragma unroll
+        for (int j = 0; j < kChunk; ++j) chunk[j] = v[base + j];
+        const float sum = warp_reduce_scatter<kChunk>(chunk, lane);
+        const int c = base + reduce_scatter_component<kChunk>(lane);
+        if (lane < kChunk && c < kGrads && sum != 0.0f) atomicAdd(&sums[k][c], sum);
       }
     }
     __syncthreads();
@@ -150,14 +145,14 @@ __global__ void __launch_bounds__(kBlockPixels)
       float* target;
       if (c < kGradConic)
         target = out.means2d + 2 * gid + (c - kGradMean);
-      else if (c < kGradOpacity)
-        target = out.conics + 3 * gid + (c - kGradConic);
-      else if (c == kGradOpacity)
-        target = out.opacities + gid;
       else if (c < kGradDepth)
-        target = out.colors + 3 * gid + (c - kGradColor);
+        target = out.conics + 3 * gid + (c - kGradConic);
       else if (c == kGradDepth)
         target = out.depths + gid;
+      else if (c == kGradOpacity)
+        target = out.opacities + gid;
+      else if (c < kGradFeature)
+        target = out.colors + 3 * gid + (c - kGradColor);
       else if (c - kGradFeature < f_count)
         target = out.features + static_cast<int64_t>(in.n_features) * gid + f_offset +
                  (c - kGradFeature);
@@ -177,9 +172,15 @@ void blend_backward(int width, int height, const BlendInputs& in, const float* t
   const int C = in.n_features;
   for (int f_offset = 0; f_offset == 0 || f_offset < C; f_offset += kMaxChannelsPerPass) {
     const int f_count = C - f_offset < kMaxChannelsPerPass ? C - f_offset : kMaxChannelsPerPass;
+    const bool base = f_offset == 0;
     dispatch_channels(f_count, [&](auto nc) {
-      blend_backward_kernel<decltype(nc)::value><<<tiles, kBlockPixels, 0, stream>>>(
-          width, height, in, transmittance, n_contrib, up, out, f_offset, f_count, f_offset == 0);
+      constexpr int NC = decltype(nc)::value;
+      if (out.geometry_only)
+        blend_backward_kernel<NC, true><<<tiles, kBlockPixels, 0, stream>>>(
+            width, height, in, transmittance, n_contrib, up, out, f_offset, f_count, base);
+      else
+        blend_backward_kernel<NC, false><<<tiles, kBlockPixels, 0, stream>>>(
+            width, height, in, transmittance, n_contrib, up, out, f_offset, f_count, base);
     });
     check_launch("blending backward");
   }

@@ -32,4 +32,38 @@ __device__ __forceinline__ T warp_sum(T v) {
   return v;
 }
 
+// Warp sums of M values at once (M a power of two <= 32): each halving step
+// trades half of the vector with the partner lane, so M sums cost M - 1
+// shuffles (plus 5 - log2(M) for the lanes left over) instead of 5 M. Lane l
+// returns the sum of component reduce_scatter_component<M>(l).
+template <int M>
+__device__ __forceinline__ float warp_reduce_scatter(float (&v)[M], int lane) {
+  static_assert(M >= 1 && M <= 32 && (M & (M - 1)) == 0, "M must be a power of two <= 32");
+#pragma unroll
+  for (int step = 0; (M >> step) > 1; ++step) {
+    const int half = M >> (step + 1);
+    const bool upper = (lane >> step) & 1;
+#pragma unroll
+    for (int j = 0; j < half; ++j) {
+      const float send = upper ? v[j] : v[j + half];
+      const float keep = upper ? v[j + half] : v[j];
+      v[j] = keep + __shfl_xor_sync(0xffffffffu, send, 1 << step);
+    }
+  }
+  float s = v[0];
+#pragma unroll
+  for (int bit = M; bit < 32; bit <<= 1) s += __shfl_xor_sync(0xffffffffu, s, bit);
+  return s;
+}
+
+// The component whose sum lane l holds after warp_reduce_scatter<M>: the low
+// log2(M) bits of l, reversed.
+template <int M>
+__device__ __forceinline__ int reduce_scatter_component(int lane) {
+  int c = 0;
+#pragma unroll
+  for (int step = 0; (M >> step) > 1; ++step) c += ((lane >> step) & 1) * (M >> (step + 1));
+  return c;
+}
+
 }  // namespace gs3lam::cuda

@@ -30,10 +30,18 @@ size_t scan_temp_bytes(int64_t n);
 void scan_tiles(int64_t n, const int64_t* tiles_touched, int64_t* offsets, void* temp,
                 size_t temp_bytes, cudaStream_t stream);
 
+// What decides the tiles of a Gaussian (core/bin.h footprint) and its key.
+struct FootprintInputs {
+  const float* means2d;    // [N, 2]
+  const float* conics;     // [N, 3]
+  const float* opacities;  // [N]
+  const float* depths;     // [N]
+  const int32_t* radii;    // [N]
+};
+
 // Keys (tile id << 32 | depth bits) and Gaussian ids for every intersection.
-void emit_keys(int64_t n, const float* means2d, const float* depths, const int32_t* radii,
-               const int64_t* offsets, int width, int height, uint64_t* keys, int32_t* ids,
-               cudaStream_t stream);
+void emit_keys(int64_t n, const FootprintInputs& in, const int64_t* offsets, int width, int height,
+               uint64_t* keys, int32_t* ids, cudaStream_t stream);
 
 // Stable radix sort of (key, id) pairs on the used bits only.
 int sort_end_bit(int width, int height);

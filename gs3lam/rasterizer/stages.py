@@ -31,7 +31,8 @@ class Projection:
     conics: torch.Tensor  # [N, 3] inverse 2D covariance (a, b, c)
     depths: torch.Tensor  # [N] camera z
     radii: torch.Tensor  # [N] int32, 0 = culled
-    tiles_touched: torch.Tensor  # [N] int64
+    tiles_touched: torch.Tensor  # [N] int64, tiles the footprint touches (core/bin.h)
+    opacities: torch.Tensor  # [N] the input opacities the footprints were cut with
     # CUDA only: [1] int32 written by the projection kernel, bit 0 set when
     # viewmat is unusable, bit 1 when K is; read with the intersection count.
     camera_status: torch.Tensor | None = None
@@ -70,7 +71,11 @@ def _launch(stage: str, like: torch.Tensor, *args: object) -> None:
 
 
 def project(
-    means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, cam: Camera
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    cam: Camera,
 ) -> Projection:
     n = means.shape[0]
     kw = {"device": means.device}
@@ -80,10 +85,11 @@ def project(
         depths=torch.empty(n, dtype=torch.float32, **kw),
         radii=torch.empty(n, dtype=torch.int32, **kw),
         tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
+        opacities=opacities,
         camera_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
     )
     args = (
-        n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1,
+        n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1, _ptr(opacities),
         _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
         _ptr(out.tiles_touched),
@@ -109,9 +115,9 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
         tile_starts=torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, **kw),
     )
     native().bin_gaussians_cpu(
-        proj.means2d.shape[0], _ptr(proj.means2d), _ptr(proj.depths), _ptr(proj.radii),
-        cam.width, cam.height, n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts),
-        _threads(),
+        proj.means2d.shape[0], _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
+        _ptr(proj.depths), _ptr(proj.radii), cam.width, cam.height, n_isect,
+        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
     )  # fmt: skip
     return bins
 
@@ -148,9 +154,10 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     sort_temp = torch.empty(max(1, sort_temp_bytes), dtype=torch.uint8, device=dev)
     starts = torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, device=dev)
     c.bin_gaussians_cuda(
-        dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.depths), _ptr(proj.radii),
-        _ptr(offsets), cam.width, cam.height, n_isect, _ptr(keys[0]), _ptr(keys[1]),
-        _ptr(ids[0]), _ptr(ids[1]), _ptr(sort_temp), sort_temp_bytes, _ptr(starts),
+        dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
+        _ptr(proj.depths), _ptr(proj.radii), _ptr(offsets), cam.width, cam.height, n_isect,
+        _ptr(keys[0]), _ptr(keys[1]), _ptr(ids[0]), _ptr(ids[1]), _ptr(sort_temp),
+        sort_temp_bytes, _ptr(starts),
     )  # fmt: skip
     return TileBins(sorted_ids=ids[1], tile_starts=starts)
 

@@ -74,7 +74,7 @@ def test_imports_and_runs_without_torch():
         vm = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
         K = [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1]
         mod.project_forward_cpu(
-            1, ptr([0.2, -0.1, 2.0]), ptr([1.0, 0, 0, 0]), ptr([0.05]), True,
+            1, ptr([0.2, -0.1, 2.0]), ptr([1.0, 0, 0, 0]), ptr([0.05]), True, ptr([0.8]),
             ptr(vm), ptr(K), 64, 48, 0.01, 1e10,
             outs["means2d"][1], outs["conics"][1], outs["depths"][1], outs["radii"][1],
             outs["tiles"][1], 1)

@@ -249,7 +249,7 @@ def _z_rotation_viewmat(angle: float, t=(0.1, -0.2, 0.5)) -> torch.Tensor:
 
 def _native_depths(scene: Scene) -> torch.Tensor:
     cam = stages.Camera(scene.viewmat, scene.K, scene.width, scene.height, scene.near, scene.far)
-    return stages.project(scene.means, scene.quats, scene.scales, cam).depths
+    return stages.project(scene.means, scene.quats, scene.scales, scene.opacities, cam).depths
 
 
 def test_identical_depths_keep_index_order():
@@ -337,7 +337,8 @@ def test_background_exact_where_uncovered_and_its_gradient():
     scene = random_scene(150, seed=10, isotropic=True)
     # Keep only Gaussians that project into the left half of the image.
     cam = stages.Camera(scene.viewmat, scene.K, scene.width, scene.height, scene.near, scene.far)
-    left = stages.project(scene.means, scene.quats, scene.scales, cam).means2d[:, 0] < 20
+    proj = stages.project(scene.means, scene.quats, scene.scales, scene.opacities, cam)
+    left = proj.means2d[:, 0] < 20
     scene = replace(
         scene,
         **{
