@@ -50,9 +50,11 @@ def semantic_cross_entropy(
     """
     k = logits.shape[-1]
     keep = mask if ignore_index is None else mask & (labels != ignore_index)
-    ce = torch.zeros(labels.shape, dtype=logits.dtype, device=logits.device)
-    if keep.any():
-        ce[keep] = F.cross_entropy(logits[keep], labels[keep], reduction="none")
+    # Every pixel, then zero where not kept: no boolean indexing, so no host
+    # sync; the labels of dropped pixels (ignored or out of range) become 0.
+    safe = torch.where(keep, labels, torch.zeros_like(labels))
+    ce = F.cross_entropy(logits.reshape(-1, k), safe.reshape(-1), reduction="none")
+    ce = torch.where(keep, ce.reshape(labels.shape), torch.zeros_like(ce.reshape(labels.shape)))
     return ce / math.log(max(k, 2)) if normalize else ce
 
 
@@ -70,9 +72,8 @@ def depth_adaptive_scale_regularization(
         mu, sigma = s.mean(), s.std()
         big = s > mu + band_sigmas * sigma
         small = s < mu - band_sigmas * sigma
-    loss = s.sum() * 0.0
-    if big.any():
-        loss = loss + weight_big * s[big].mean()
-    if small.any():
-        loss = loss + weight_small * (-torch.log(s[small])).mean()
-    return loss
+    # Masked means without boolean indexing (no host sync); an empty band adds 0.
+    zero = torch.zeros_like(s)
+    big_mean = torch.where(big, s, zero).sum() / big.sum().clamp(min=1)
+    small_mean = torch.where(small, -torch.log(s), zero).sum() / small.sum().clamp(min=1)
+    return weight_big * big_mean + weight_small * small_mean

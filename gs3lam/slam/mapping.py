@@ -192,9 +192,11 @@ def map_frame(
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        value = float(loss.detach())
-        first = value if it == 0 else first
-        last = value
+        # Kept on the device: reading them here would make every iteration wait.
+        first = loss.detach() if it == 0 else first
+        last = loss.detach()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
+    if iterations > 0:
+        first, last = (float(v) for v in torch.stack([first, last]).cpu())
     elapsed = time.perf_counter() - start
     return MappingResult(first, last, pruned, elapsed / max(1, iterations))

@@ -39,12 +39,15 @@ def render_field(
     *,
     detach_field: bool = False,
     semantics: bool = True,
+    inputs: dict[str, torch.Tensor] | None = None,
 ) -> Render:
     """Renders colour, depth, alpha and (optionally) features with one rasterizer call.
 
     detach_field: the map is frozen (tracking); only viewmat receives gradients.
+    inputs: ``field.render_inputs()`` computed by the caller (reused across calls).
     """
-    inputs = field.render_inputs()
+    if inputs is None:
+        inputs = field.render_inputs()
     if detach_field:
         inputs = {k: v.detach() for k, v in inputs.items()}
     out = gs3lam.rasterize(

@@ -52,9 +52,10 @@ def observed_mask(
     if use_alpha:
         mask &= render_alpha > tau_obs
     err = (render_depth - depth).abs()
-    if mask.any():
-        mask &= err <= outlier_factor * err[mask].median()
-    return mask
+    # The median over the mask without a host sync; an empty mask gives NaN,
+    # which keeps it empty.
+    median = torch.where(mask, err, torch.full_like(err, float("nan"))).nanmedian()
+    return mask & (err <= outlier_factor * median)
 
 
 def tracking_loss(
@@ -64,10 +65,12 @@ def tracking_loss(
     viewmat: torch.Tensor,
     s: TrackingSettings,
     ignore_index: int | None,
+    inputs: dict[str, torch.Tensor] | None = None,
 ) -> torch.Tensor:
+    """inputs: the field's detached render inputs, when the caller has them already."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     r = render_field(field, viewmat, frame.K, frame.width, frame.height, detach_field=True,
-                     semantics=semantics)  # fmt: skip
+                     semantics=semantics, inputs=inputs)  # fmt: skip
     with torch.no_grad():
         mask = observed_mask(r.alpha, r.depth, frame.depth, s.tau_obs, s.depth_outlier_factor,
                              s.use_observed_mask)  # fmt: skip
@@ -90,7 +93,11 @@ def track_frame(
     s: TrackingSettings,
     ignore_index: int | None = None,
 ) -> TrackingResult:
-    """Adam on the world-to-camera quaternion and translation; keeps the best pose."""
+    """Adam on the world-to-camera quaternion and translation; keeps the best pose.
+
+    The loop never waits for the GPU: the best pose is kept on the device and
+    the losses are read once, at the end.
+    """
     w2c = invert_rigid(c2w_init.to(torch.float64))
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
@@ -99,30 +106,37 @@ def track_frame(
     )
     if decoder is not None:
         decoder.requires_grad_(False)
-    best_loss, first_loss = float("inf"), float("nan")
-    best = (quat.detach().clone(), trans.detach().clone())
+    best_q, best_t = quat.detach().clone(), trans.detach().clone()
+    best_loss = torch.full((), float("inf"), device=field.device)
+    first_loss = torch.full((), float("nan"), device=field.device)
+    always = torch.ones((), dtype=torch.bool, device=field.device)
     start = time.perf_counter()
     try:
+        # The map is frozen while tracking: activate it once for all iterations.
+        inputs = {k: v.detach() for k, v in field.render_inputs().items()}
         for it in range(s.iterations):
             viewmat = pose_matrix(quat, trans)
-            loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index)
-            value = float(loss.detach())
+            loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs)
+            value = loss.detach()
             if it == 0:
-                first_loss = value
-            if value < best_loss or not s.keep_best_pose:  # else the last evaluated iterate
-                best = (quat.detach().clone(), trans.detach().clone())
-            best_loss = min(best_loss, value)
+                first_loss = value.clone()
+            # The last evaluated iterate when keep_best_pose is off.
+            better = value < best_loss if s.keep_best_pose else always
+            best_q = torch.where(better, quat.detach(), best_q)
+            best_t = torch.where(better, trans.detach(), best_t)
+            best_loss = torch.minimum(best_loss, value)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
+    best_value, first_value = (float(v) for v in torch.stack([best_loss, first_loss]).cpu())
     elapsed = time.perf_counter() - start
-    w2c_best = pose_matrix(best[0], best[1]).detach().to(torch.float64)
+    w2c_best = pose_matrix(best_q, best_t).detach().to(torch.float64)
     return TrackingResult(
         c2w=invert_rigid(w2c_best),
-        best_loss=best_loss,
-        first_loss=first_loss,
+        best_loss=best_value,
+        first_loss=first_value,
         seconds_per_iteration=elapsed / max(1, s.iterations),
     )
