@@ -38,6 +38,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--output", metavar="DIR", help="run.output_dir")
     p.add_argument("--seed", type=int, help="run.seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--skip-bad-frames",
+        action="store_true",
+        help="data.skip_bad_frames=true: skip unreadable frames with a warning",
+    )
     return p.parse_args(argv)
 
 
@@ -71,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
                        ("run.seed", args.seed)):  # fmt: skip
         if value is not None:
             overrides.append(f"{key}={value}")
+    if args.skip_bad_frames:
+        overrides.append("data.skip_bad_frames=true")
     if args.resume:
         run_dir = Path(args.resume)
         cfg = load_config(run_dir / "config.yaml", overrides)
@@ -105,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         if every > 0 and slam.state.next_frame % every == 0:
             save_checkpoint(ckpt_dir, slam.state_dict())
         if bar is not None:
+            bar.total = len(sequence)  # skipped bad frames shorten the sequence
             bar.update(1)
             bar.set_postfix(track=f"{log.tracking_loss:.3g}", map=f"{log.mapping_loss:.3g}",
                             gaussians=log.gaussians, s_per_frame=f"{log.seconds:.2f}")  # fmt: skip
@@ -119,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         summary = {k: metrics[k] for k in ("ate_rmse_cm", "psnr_db", "depth_l1_cm",
                    "miou_percent", "seconds_per_frame") if k in metrics}  # fmt: skip
         logger.info("metrics: %s", {k: round(v, 3) for k, v in summary.items()})
+        if "ate_rmse_cm" not in metrics:
+            logger.info("ATE not computed: %s", metrics["descriptions"]["ate_rmse_cm"])
         if (run_dir / "traj_gt.tum").exists():
             logger.info("check with evo: evo_ape tum %s %s -a", run_dir / "traj_gt.tum",
                         run_dir / "traj_est.tum")  # fmt: skip

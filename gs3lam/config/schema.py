@@ -148,6 +148,8 @@ def coerce_value(value: Any, tp: Any, key: str) -> Any:
             return coerce_value(value, inner[0], key)
         except ConfigError:
             raise fail() from None
+    if origin is tuple and isinstance(value, Mapping) and _is_pairs(args):
+        value = list(value.items())  # {raw: id} written as a YAML mapping
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise fail()
@@ -165,6 +167,11 @@ def coerce_value(value: Any, tp: Any, key: str) -> Any:
             return value
         raise fail()
     raise TypeError(f"unsupported config field type {tp} at {key}")
+
+
+def _is_pairs(args: tuple) -> bool:
+    """Whether a tuple type is a list of 2-tuples (which a YAML mapping may spell)."""
+    return len(args) == 2 and args[1] is Ellipsis and len(typing.get_args(args[0])) == 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -256,6 +263,58 @@ class DataConfig(_Section):
         None,
         "[width, height] to resize the frames to (intrinsics scaled to match); null = native.",
     )
+    crop: int = _field(
+        0,
+        "Pixels cut from every side of the native frames before any resize (invalid borders, "
+        "e.g. ScanNet's black undistortion rim); cx and cy move with the crop.",
+        "DESIGN §5",
+    )
+    camera: Optional[str] = _field(
+        None,
+        "camera.yaml (fx fy cx cy width height depth_scale, optional distortion) overriding the "
+        "format's intrinsics; null = the format's own (the folder format reads "
+        "<root>/camera.yaml).",
+        "DESIGN §5",
+    )
+    time_tolerance: float = _field(
+        0.02,
+        "Seconds: TUM and folder frames are associated (colour-depth, frame-pose) with the "
+        "nearest timestamp no farther than this (TUM's associate.py uses 0.02).",
+        "DESIGN §5",
+    )
+    pose_lookup: Literal["interpolate", "nearest"] = _field(
+        "interpolate",
+        "Ground-truth pose of a timestamped frame: 'interpolate' (linear translation, slerp "
+        "between the bracketing poses) or 'nearest'; a frame with no pose within "
+        "time_tolerance has none.",
+    )
+    pairing: Literal["auto", "name", "timestamp"] = _field(
+        "auto",
+        "Folder format: pair rgb/ and depth/ files by equal file stem ('name'), or by the "
+        "nearest timestamp read from numeric stems ('timestamp'); 'auto' = name when every "
+        "stem has a partner, else timestamp.",
+    )
+    label_map: Optional[str] = _field(
+        None,
+        "YAML/JSON label map (classes with names and colours, ignore_index, optional remap of "
+        "raw ids) overriding the dataset's own classes.",
+        "DESIGN §5",
+    )
+    label_remap: Optional[tuple[tuple[int, int], ...]] = _field(
+        None,
+        "Raw label id -> class id, as a mapping {raw: id} or pairs [[raw, id], ...]; raw ids "
+        "not listed become the ignore index.",
+    )
+    label_dir: Optional[str] = _field(
+        None,
+        "Folder of pseudo-labels <frame stem>.png (single-channel class ids) used instead of the "
+        "dataset's labels, e.g. from a 2D segmenter.",
+    )
+    skip_bad_frames: bool = _field(
+        False,
+        "Skip a frame whose files cannot be read or fail the checks (wrong size or dtype, "
+        "non-rigid pose) with a warning; false = stop with an error naming the file.",
+    )
 
     def _validate(self) -> None:
         self._at_least("first_frame", 0)
@@ -268,6 +327,12 @@ class DataConfig(_Section):
             self._positive("depth_trunc")
         if self.resize is not None:
             self._require("resize", min(self.resize) > 0, "[width, height] with both > 0")
+        self._at_least("crop", 0)
+        self._positive("time_tolerance")
+        if self.label_remap is not None:
+            ids = [raw for raw, _ in self.label_remap]
+            ok = len(set(ids)) == len(ids) and min(min(p) for p in self.label_remap) >= 0
+            self._require("label_remap", ok or not ids, "pairs of ids >= 0, each raw id once")
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 
+class FrameError(ValueError):
+    """One frame cannot be used (unreadable file, wrong size or dtype, non-rigid pose).
+
+    The message names the file. ``data.skip_bad_frames`` skips such frames; every other
+    ValueError of a loader (a missing folder, mismatched counts) always stops the run.
+    """
+
+
 @dataclass(frozen=True)
 class RGBDFrame:
     index: int  # position in the sequence (0-based, after range/stride selection)
@@ -43,6 +51,18 @@ class RGBDSequence(ABC):
 
     @abstractmethod
     def __getitem__(self, i: int) -> RGBDFrame: ...
+
+    def frame_name(self, i: int) -> str:
+        """Name of frame i's files without suffix (pseudo-labels are <label_dir>/<name>.png)."""
+        return f"{i:06d}"
+
+    def known_bad_frames(self) -> dict[int, str]:
+        """Frames found unusable when the sequence opened: index -> message naming the file.
+
+        Reading one of them raises FrameError; the factory stops at open time unless
+        ``data.skip_bad_frames`` is set.
+        """
+        return {}
 
     @property
     def class_names(self) -> list[str] | None:

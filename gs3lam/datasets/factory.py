@@ -1,16 +1,27 @@
-"""Opens the sequence a run configuration names, with its frame selection applied."""
+"""Opens the sequence a run configuration names, with its frame selection applied.
+
+The chain: format loader -> Relabelled (label map, remap, pseudo-labels, id range check) ->
+Subsequence (range, stride, crop, resize, depth truncation) -> SkipBadFrames (only with
+``data.skip_bad_frames``). Without it, a frame known to be bad at open time stops the run
+there, with the file named.
+"""
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 
 from gs3lam.config import DataConfig
 from gs3lam.datasets.base import RGBDFrame, RGBDSequence
 
+logger = logging.getLogger(__name__)
+
 
 class Subsequence(RGBDSequence):
     """Frames first..last (inclusive, -1 = to the end) every `stride`, renumbered from 0,
-    optionally resized to (width, height) and with depth beyond `depth_trunc` dropped."""
+    with `crop` pixels cut from each side, then optionally resized to (width, height), and
+    with depth beyond `depth_trunc` dropped."""
 
     def __init__(
         self,
@@ -20,6 +31,7 @@ class Subsequence(RGBDSequence):
         stride: int = 1,
         resize: tuple[int, int] | None = None,
         depth_trunc: float | None = None,
+        crop: int = 0,
     ):
         n = len(base)
         last = n - 1 if last < 0 else last
@@ -27,16 +39,24 @@ class Subsequence(RGBDSequence):
             raise ValueError(f"data.first_frame={first} is outside the sequence's {n} frames")
         if last < first:
             raise ValueError(f"data.last_frame={last} is before data.first_frame={first}")
+        if 2 * crop >= min(base.width, base.height):
+            raise ValueError(f"data.crop={crop} leaves nothing of the {base.width}x{base.height} "
+                             "frames")  # fmt: skip
         self.base = base
         self.indices = list(range(first, min(last, n - 1) + 1, stride))
-        self.size = (base.width, base.height) if resize is None else tuple(resize)
+        self.crop = crop
+        self.cropped = (base.width - 2 * crop, base.height - 2 * crop)
+        self.size = self.cropped if resize is None else tuple(resize)
         self.depth_trunc = depth_trunc
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802
-        """Intrinsics scaled with the image; pixel centres stay at integer coordinates."""
-        sx, sy = self.size[0] / self.base.width, self.size[1] / self.base.height
+        """Intrinsics moved by the crop and scaled with the image; pixel centres stay at
+        integer coordinates."""
         K = np.array(self.base.K, dtype=np.float64)
+        K[0, 2] -= self.crop
+        K[1, 2] -= self.crop
+        sx, sy = self.size[0] / self.cropped[0], self.size[1] / self.cropped[1]
         K[0, 0] *= sx
         K[1, 1] *= sy
         K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
@@ -54,10 +74,21 @@ class Subsequence(RGBDSequence):
     def __len__(self) -> int:
         return len(self.indices)
 
+    def frame_name(self, i: int) -> str:
+        return self.base.frame_name(self.indices[i])
+
+    def known_bad_frames(self) -> dict[int, str]:
+        bad = self.base.known_bad_frames()
+        return {k: bad[j] for k, j in enumerate(self.indices) if j in bad}
+
     def __getitem__(self, i: int) -> RGBDFrame:
         f = self.base[self.indices[i]]
         rgb, depth, labels = f.rgb, f.depth, f.labels
-        if self.size != (self.base.width, self.base.height):
+        if self.crop:
+            c = self.crop
+            rgb, depth = rgb[c:-c, c:-c], depth[c:-c, c:-c]
+            labels = None if labels is None else labels[c:-c, c:-c]
+        if self.size != self.cropped:
             import cv2
 
             rgb = cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
@@ -68,7 +99,14 @@ class Subsequence(RGBDSequence):
                                     interpolation=cv2.INTER_NEAREST).astype(np.int64)  # fmt: skip
         if self.depth_trunc is not None:
             depth = np.where(depth > self.depth_trunc, 0.0, depth).astype(np.float32)
-        return RGBDFrame(i, rgb, depth, f.pose_c2w, labels, f.timestamp)
+        return RGBDFrame(
+            i,
+            np.ascontiguousarray(rgb),
+            np.ascontiguousarray(depth),
+            f.pose_c2w,
+            None if labels is None else np.ascontiguousarray(labels),
+            f.timestamp,
+        )
 
     @property
     def class_names(self):
@@ -83,23 +121,60 @@ class Subsequence(RGBDSequence):
         return self.base.ignore_index
 
 
-def open_sequence(data: DataConfig) -> RGBDSequence:
+def _open_format(data: DataConfig) -> RGBDSequence:
+    if data.dataset != "demo" and not data.root:
+        raise ValueError(f"data.root is not set: give the folder of the {data.dataset} sequence "
+                         "(data.root=/path/to/it)")  # fmt: skip
     if data.dataset == "demo":
         from gs3lam.datasets.demo import DemoScene
 
-        base: RGBDSequence = DemoScene()
-    elif data.dataset == "replica":
+        return DemoScene()
+    if data.dataset == "replica":
         from gs3lam.datasets.replica import ReplicaSequence
 
-        base = ReplicaSequence(data.root, depth_scale=data.depth_scale)
-    elif data.dataset == "7scenes":
+        return ReplicaSequence(data.root, depth_scale=data.depth_scale)
+    if data.dataset == "7scenes":
         from gs3lam.datasets.sevenscenes import SevenScenesSequence
 
-        base = SevenScenesSequence(data.root, depth_scale=data.depth_scale)
-    else:
-        raise ValueError(
-            f"data.dataset={data.dataset!r} has no loader yet (demo, replica, 7scenes)"
-        )
-    return Subsequence(
-        base, data.first_frame, data.last_frame, data.stride, data.resize, data.depth_trunc
-    )
+        return SevenScenesSequence(data.root, depth_scale=data.depth_scale)
+    if data.dataset == "scannet":
+        from gs3lam.datasets.scannet import ScanNetSequence
+
+        return ScanNetSequence(data.root, depth_scale=data.depth_scale)
+    if data.dataset == "tum":
+        from gs3lam.datasets.tum import TUMSequence
+
+        return TUMSequence(data.root, data.depth_scale, data.camera, data.time_tolerance,
+                           data.pose_lookup)  # fmt: skip
+    if data.dataset == "folder":
+        from gs3lam.datasets.folder import FolderSequence
+
+        return FolderSequence(data.root, data.depth_scale, data.camera, data.pairing,
+                              data.time_tolerance, data.pose_lookup)  # fmt: skip
+    raise ValueError(f"data.dataset={data.dataset!r} has no loader")
+
+
+def open_sequence(data: DataConfig) -> RGBDSequence:
+    from gs3lam.datasets.labels import LabelMap, Relabelled, read_label_map
+    from gs3lam.datasets.skipping import SkipBadFrames
+
+    base = _open_format(data)
+    label_map = None if data.label_map is None else read_label_map(data.label_map)
+    if data.label_remap is not None:
+        remap = dict(data.label_remap)
+        label_map = LabelMap(None, None, None, remap) if label_map is None else LabelMap(
+            label_map.names, label_map.colors, label_map.ignore_index, remap)  # fmt: skip
+    if label_map is not None or data.label_dir is not None:
+        base = Relabelled(base, label_map, data.label_dir)
+    elif base.num_classes > 0:
+        base = Relabelled(base)  # the id range check
+    seq: RGBDSequence = Subsequence(base, data.first_frame, data.last_frame, data.stride,
+                                    data.resize, data.depth_trunc, data.crop)  # fmt: skip
+    bad = seq.known_bad_frames()
+    if data.skip_bad_frames:
+        return SkipBadFrames(seq)
+    if bad:
+        first = min(bad)
+        more = f" (and {len(bad) - 1} more bad frames)" if len(bad) > 1 else ""
+        raise ValueError(f"{bad[first]}{more}; data.skip_bad_frames=true skips such frames")
+    return seq

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
 from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_labels, read_rgb
 
 DEFAULT_CAMERA = {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
@@ -49,11 +49,33 @@ class ReplicaSequence(RGBDSequence):
             if len(rows) < len(self.colors):
                 raise ValueError(f"{traj}: {len(rows)} poses for {len(self.colors)} frames")
             self.poses = rows[: len(self.colors)].reshape(-1, 4, 4)
-            for i, T in enumerate(self.poses):
-                check_rigid(Path(f"{traj} line {i + 1}"), T)
+        self._bad: dict[int, str] = {}
+        for i, (c, d) in enumerate(zip(self.colors, self.depths)):
+            if c.stem.replace("frame", "") != d.stem.replace("depth", ""):
+                raise ValueError(f"{c} and {d}: colour and depth images do not pair up by number")
+            try:
+                if self.poses is not None:
+                    check_rigid(Path(f"{traj} line {i + 1}"), self.poses[i])
+            except FrameError as e:
+                self._bad[i] = str(e)
         sem = self.root / "semantic_class"
         self.label_dir = sem if sem.is_dir() else None
+        if self.label_dir is not None:
+            for i in range(len(self.colors)):
+                path = self._label_path(i)
+                if not path.is_file():
+                    self._bad.setdefault(i, f"{path}: missing label image")
         self._classes = self._find_classes()
+
+    def _label_path(self, i: int) -> Path:
+        index = int(self.colors[i].stem.replace("frame", ""))
+        return self.label_dir / f"semantic_class_{index}.png"
+
+    def frame_name(self, i: int) -> str:
+        return self.colors[i].stem
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self._bad
 
     def _find_classes(self):
         """Class names and colours from a *_classes.json next to the scene, if there is one."""
@@ -86,14 +108,15 @@ class ReplicaSequence(RGBDSequence):
         return len(self.colors)
 
     def __getitem__(self, i: int) -> RGBDFrame:
+        if i in self._bad:
+            raise FrameError(self._bad[i])
         rgb = read_rgb(self.colors[i])
         depth = read_depth(self.depths[i], self.scale)
         check_size(self.colors[i], rgb, self.width, self.height)
         check_size(self.depths[i], depth, self.width, self.height)
         labels = None
         if self.label_dir is not None:
-            index = int(self.colors[i].stem.replace("frame", ""))
-            path = self.label_dir / f"semantic_class_{index}.png"
+            path = self._label_path(i)
             labels = read_labels(path)
             check_size(path, labels, self.width, self.height)
         pose = None if self.poses is None else self.poses[i]

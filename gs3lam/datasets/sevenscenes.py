@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
 from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_rgb
 
 DEFAULT_K = np.array([[585.0, 0, 320.0], [0, 585.0, 240.0], [0, 0, 1]])
@@ -27,6 +27,17 @@ class SevenScenesSequence(RGBDSequence):
         self._K = np.loadtxt(intr).reshape(3, 3) if intr.is_file() else DEFAULT_K.copy()
         first = read_rgb(self.colors[0])
         self._height, self._width = first.shape[:2]
+        self._bad: dict[int, str] = {}
+        for i in range(len(self.colors)):
+            depth = self._path(i, ".depth.png")
+            if not depth.is_file():
+                self._bad[i] = f"{depth}: missing depth image for {self.colors[i].name}"
+
+    def frame_name(self, i: int) -> str:
+        return self.colors[i].name.split(".")[0]
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self._bad
 
     def _path(self, i: int, suffix: str) -> Path:
         """frame-000012.color.jpg -> frame-000012<suffix>."""
@@ -48,6 +59,8 @@ class SevenScenesSequence(RGBDSequence):
         return len(self.colors)
 
     def __getitem__(self, i: int) -> RGBDFrame:
+        if i in self._bad:
+            raise FrameError(self._bad[i])
         rgb = read_rgb(self.colors[i])
         depth_path = self._path(i, ".depth.png")
         depth = read_depth(depth_path, self.scale, invalid_values=(0, 65535))
@@ -56,6 +69,9 @@ class SevenScenesSequence(RGBDSequence):
         pose_path = self._path(i, ".pose.txt")
         pose = None
         if pose_path.is_file():
-            pose = np.loadtxt(pose_path).reshape(4, 4)
+            try:
+                pose = np.loadtxt(pose_path).reshape(4, 4)
+            except ValueError:
+                raise FrameError(f"{pose_path}: not a 4x4 matrix of numbers") from None
             check_rigid(pose_path, pose)
         return RGBDFrame(i, rgb, depth, pose)

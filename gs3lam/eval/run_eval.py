@@ -18,8 +18,16 @@ def evaluate_run(slam, every: int = 1) -> dict:
     descriptions: dict[str, str] = {}
     est = torch.stack(s.poses).numpy()
     gt_list = [seq[i].pose_c2w for i in range(len(s.poses))]
-    if all(g is not None for g in gt_list) and len(gt_list) >= 2:
-        gt = np.stack(gt_list)
+    with_gt = [i for i, g in enumerate(gt_list) if g is not None]  # e.g. ScanNet's -inf poses
+    if len(with_gt) < 2:
+        descriptions["ate_rmse_cm"] = (
+            f"not computed: {len(with_gt)} of {len(gt_list)} frames have a ground-truth pose "
+            "(at least 2 are needed)"
+        )
+    else:
+        est = est[with_gt]
+        gt = np.stack([gt_list[i] for i in with_gt])
+        metrics["ate_frames"] = len(with_gt)
         ate = absolute_trajectory_error(est, gt, align=True)
         # The estimate starts at the identity: put its first pose on the ground truth's.
         anchored = gt[0] @ np.linalg.inv(est[0]) @ est
@@ -28,7 +36,8 @@ def evaluate_run(slam, every: int = 1) -> dict:
         metrics["ate_rmse_unaligned_cm"] = 100 * raw.rmse
         descriptions["ate_rmse_cm"] = (
             "RMSE of camera centres after the rigid (rotation + translation, no scale) alignment "
-            "of the estimated to the ground-truth trajectory, over all frames (evo_ape -a)."
+            "of the estimated to the ground-truth trajectory, over all frames with a "
+            "ground-truth pose (ate_frames; evo_ape -a)."
         )
         descriptions["ate_rmse_unaligned_cm"] = (
             "The same without alignment, the estimate's first pose placed on the ground truth's."

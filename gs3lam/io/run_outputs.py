@@ -37,8 +37,9 @@ def write_trajectories(slam, run_dir: Path) -> None:
     times = _timestamps(slam)
     write_tum(run_dir / "traj_est.tum", times, torch.stack(slam.state.poses).numpy())
     gt = [slam.sequence[i].pose_c2w for i in range(len(slam.state.poses))]
-    if all(g is not None for g in gt):
-        write_tum(run_dir / "traj_gt.tum", times, np.stack(gt))
+    known = [i for i, g in enumerate(gt) if g is not None]  # frames without one are left out
+    if known:
+        write_tum(run_dir / "traj_gt.tum", times[known], np.stack([gt[i] for i in known]))
 
 
 def write_metrics(run_dir: Path, metrics: dict) -> None:

@@ -93,6 +93,10 @@ class Slam:
         self.init = init_settings(cfg)
         self.num_classes = cfg.semantics.num_classes or sequence.num_classes
         self.semantic = cfg.semantics.enabled and self.num_classes > 0
+        if cfg.semantics.enabled and sequence.num_classes == 0:
+            self.semantic = False
+            logger.info("the sequence has no labels: semantics off (data.label_dir gives "
+                        "pseudo-labels)")  # fmt: skip
         self.K = np.asarray(sequence.K, dtype=np.float64)
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
