@@ -49,10 +49,11 @@ class LabelMap:
             return tuple(f"class_{k}" for k in range(max(self.remap.values()) + 1))
         return self.names
 
-    def apply(self, raw: np.ndarray) -> np.ndarray:
+    def apply(self, raw: np.ndarray, fill: int | None = None) -> np.ndarray:
+        """Raw ids -> class ids; unlisted ids -> ``fill`` (default: the ignore in effect)."""
         if not self.remap:
             return raw
-        fill = self.ignore
+        fill = self.ignore if fill is None else fill
         top = max(int(raw.max(initial=0)), max(self.remap)) + 1
         table = np.full(top, fill, dtype=np.int64)
         for src, dst in self.remap.items():
@@ -160,8 +161,10 @@ class Relabelled(RGBDSequence):
                     self._bad.setdefault(i, f"{path}: missing pseudo-label image")
         names = None if label_map is None else label_map.class_names
         self._ignore = base.ignore_index
-        if label_map is not None and label_map.ignore is not None:
-            self._ignore = label_map.ignore
+        if label_map is not None and label_map.ignore_index is not None:
+            self._ignore = label_map.ignore_index
+        elif label_map is not None and label_map.remap and self._ignore is None:
+            self._ignore = -1  # where unlisted raw ids go
         if names is None and self.label_dir is not None and base.class_names is None:
             top = max((int(read_labels(self._pseudo_path(i)).max()) for i in range(len(base))
                        if i not in self._bad), default=0)  # fmt: skip
@@ -205,7 +208,7 @@ class Relabelled(RGBDSequence):
                 raise FrameError(f"{path}: size {labels.shape[1]}x{labels.shape[0]}, expected "
                                  f"{f.depth.shape[1]}x{f.depth.shape[0]}")  # fmt: skip
         if labels is not None and self.map is not None:
-            labels = self.map.apply(labels)
+            labels = self.map.apply(labels, self._ignore)
         if labels is not None and self.num_classes > 0:
             bad = (labels < 0) | (labels >= self.num_classes)
             if self._ignore is not None:
