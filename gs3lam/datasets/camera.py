@@ -57,7 +57,10 @@ def read_camera(path: str | Path) -> Camera:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as e:
-        raise ValueError(f"{path}: not a readable YAML file: {e}") from None
+        where = getattr(e, "problem_mark", None)
+        at = f" (line {where.line + 1})" if where is not None else ""
+        raise ValueError(f"{path}: not a readable YAML file{at}: "
+                         f"{getattr(e, 'problem', None) or e}") from None  # fmt: skip
     if not isinstance(data, dict):
         raise ValueError(f"{path}: must be a mapping of fx fy cx cy width height depth_scale")
     for key in data:

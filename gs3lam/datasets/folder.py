@@ -94,9 +94,12 @@ class FolderSequence(RGBDSequence):
             unpaired_d = sorted(set(by_stem) - {c.stem for c in colors})
             if unpaired_c or unpaired_d:
                 first = unpaired_c[0] if unpaired_c else by_stem[unpaired_d[0]]
-                raise ValueError(f"{self.root}: {len(colors)} colour and {len(depths)} depth "
-                                 f"images do not pair up by name: {first} has no partner "
-                                 f"({len(unpaired_c) + len(unpaired_d)} unpaired)")  # fmt: skip
+                other = "depth" if unpaired_c else "rgb"
+                raise ValueError(
+                    f"{self.root}: {len(colors)} colour and {len(depths)} depth "
+                    f"images do not pair up by name: {first} has no partner in "
+                    f"{other}/ ({len(unpaired_c) + len(unpaired_d)} unpaired)"
+                )
             return colors, [by_stem[c.stem] for c in colors], numeric_stems(colors)
         t_rgb, t_depth = numeric_stems(colors), numeric_stems(depths)
         if t_rgb is None or t_depth is None:

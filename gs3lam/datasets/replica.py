@@ -31,8 +31,11 @@ class ReplicaSequence(RGBDSequence):
         if not self.colors:
             raise ValueError(f"{self.root / 'results'}: no frame*.jpg colour images")
         if len(self.colors) != len(self.depths):
+            numbers = {d.stem.replace("depth", "") for d in self.depths}
+            alone = [c for c in self.colors if c.stem.replace("frame", "") not in numbers]
+            hint = f" ({alone[0]} has no depth image)" if alone else ""
             raise ValueError(f"{self.root / 'results'}: {len(self.colors)} colour images but "
-                             f"{len(self.depths)} depth images")  # fmt: skip
+                             f"{len(self.depths)} depth images{hint}")  # fmt: skip
         cam = dict(DEFAULT_CAMERA)
         for candidate in (self.root / "cam_params.json", self.root.parent / "cam_params.json"):
             if candidate.is_file():
@@ -43,7 +46,10 @@ class ReplicaSequence(RGBDSequence):
         traj = self.root / "traj.txt"
         self.poses = None
         if traj.is_file():
-            rows = np.loadtxt(traj, ndmin=2)
+            try:
+                rows = np.loadtxt(traj, ndmin=2)
+            except ValueError as e:
+                raise ValueError(f"{traj}: not lines of 16 numbers: {e}") from None
             if rows.shape[1] != 16:
                 raise ValueError(f"{traj}: each line must hold 16 numbers (a 4x4 matrix)")
             if len(rows) < len(self.colors):
