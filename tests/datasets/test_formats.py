@@ -167,3 +167,35 @@ def test_replica_and_7scenes_still_read(tmp_path):
     for i in range(3):
         assert_same_frame(seq[i], truth[i], depth_unit=1e-3)
         np.testing.assert_allclose(seq[i].pose_c2w, truth[i].pose_c2w, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "config, writer",
+    [
+        ("folder", writers.write_folder),
+        ("tum_fr1_desk", writers.write_tum),
+        ("scannet_scene0000_00", writers.write_scannet),
+        ("replica_office0", writers.write_replica),
+        ("7scenes_redkitchen", writers.write_7scenes),
+    ],
+)
+def test_packaged_configs_open_their_format(tmp_path, config, writer):
+    from gs3lam.config import load_config
+
+    truth = writer(tmp_path)
+    cfg = load_config(config, [f"data.root={tmp_path}", f"data.resize=[{writers.W}, {writers.H}]"])
+    seq = open_sequence(cfg.data)
+    assert len(seq) == len(truth) and seq[0].depth.shape == (writers.H, writers.W)
+
+
+def test_readme_camera_yaml_is_valid(tmp_path):
+    """The camera.yaml the README shows is one the folder loader accepts."""
+    from pathlib import Path
+
+    from gs3lam.datasets.camera import read_camera
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = readme.split("# camera.yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "camera.yaml").write_text(block)
+    cam = read_camera(tmp_path / "camera.yaml")
+    assert (cam.width, cam.height, cam.depth_scale) == (640, 480, 1000.0)
