@@ -253,7 +253,7 @@ class DataConfig(_Section):
     depth_scale: Optional[float] = _field(
         None,
         "Raw depth units per metre (metres = raw / depth_scale); null = the format's own "
-        "(Replica 6553.5, TUM 5000, ScanNet and 7-Scenes 1000).",
+        "(Replica 6553.5, TUM 5000, ScanNet and 7-Scenes 1000, folder: its camera.yaml).",
         "DESIGN §5",
     )
     depth_trunc: Optional[float] = _field(
@@ -271,9 +271,9 @@ class DataConfig(_Section):
     )
     camera: Optional[str] = _field(
         None,
-        "camera.yaml (fx fy cx cy width height depth_scale, optional distortion) overriding the "
-        "format's intrinsics; null = the format's own (the folder format reads "
-        "<root>/camera.yaml).",
+        "tum and folder formats: camera.yaml (fx fy cx cy width height depth_scale, optional "
+        "distortion) overriding the intrinsics; null = <root>/camera.yaml if there is one, else "
+        "(tum) the freiburg1/2/3 calibration named by the folder.",
         "DESIGN §5",
     )
     time_tolerance: float = _field(

@@ -125,6 +125,9 @@ def _open_format(data: DataConfig) -> RGBDSequence:
     if data.dataset != "demo" and not data.root:
         raise ValueError(f"data.root is not set: give the folder of the {data.dataset} sequence "
                          "(data.root=/path/to/it)")  # fmt: skip
+    if data.camera is not None and data.dataset not in ("tum", "folder"):
+        raise ValueError(f"data.camera is read by the tum and folder formats only, not by "
+                         f"{data.dataset} (which has its own intrinsics files)")  # fmt: skip
     if data.dataset == "demo":
         from gs3lam.datasets.demo import DemoScene
 

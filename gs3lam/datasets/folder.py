@@ -201,7 +201,7 @@ class FolderSequence(RGBDSequence):
         if self.label_map is not None and self.label_map.class_names is not None:
             return list(self.label_map.class_names)
         if self._scanned is None:  # no label map: ids up to the largest one present
-            top = max(int(read_labels(p).max()) for p in self.label_dir.glob("*.png"))
+            top = max((int(read_labels(p).max()) for p in self.label_dir.glob("*.png")), default=0)
             self._scanned = [f"class_{k}" for k in range(top + 1)]
         return self._scanned
 

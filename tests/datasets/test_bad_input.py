@@ -274,6 +274,13 @@ def test_missing_root_and_oversized_crop(tmp_path):
         open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"), crop=12))
 
 
+def test_camera_key_only_where_it_is_read(tmp_path):
+    writers.write_replica(tmp_path / "seq")
+    with pytest.raises(ValueError, match="data.camera is read by the tum and folder formats"):
+        open_sequence(DataConfig(dataset="replica", root=str(tmp_path / "seq"),
+                                 camera=str(tmp_path / "camera.yaml")))  # fmt: skip
+
+
 def test_pseudo_label_problems(tmp_path):
     writers.write_folder(tmp_path / "seq")
     with pytest.raises(ValueError, match="data.label_dir=.*no such folder"):

@@ -108,3 +108,23 @@ def test_pseudo_labels_on_real_frames(tmp_path):
     assert seq.class_names == ["class_0", "class_1", "class_2"]
     f = seq[3]
     np.testing.assert_array_equal(f.labels, 1 + (f.depth > 2.0))
+
+
+def test_replica_synth_runs_end_to_end(tmp_path):
+    """The loader chain under the SLAM loop on real labelled frames (tiny size and iterations)."""
+    import json
+
+    import gs3lam.cli.run as cli
+
+    root = shared_data_dir("replica-office0-synth") / "office0"
+    argv = ["--config", "replica", f"data.root={root}", "data.last_frame=2",
+            "data.resize=[120, 68]", "tracking.iterations=3", "mapping.iterations=3",
+            "mapping.first_frame_iterations=10", "run.checkpoint_every=0",
+            "--output", str(tmp_path / "run"), "--device", "cpu", "--no-progress"]  # fmt: skip
+    assert cli.main(argv) == 0
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["frames"] == 3 and metrics["ate_frames"] == 3
+    assert 0 <= metrics["miou_percent"] <= 100
+    assert set(metrics["iou_per_class_percent"]) <= set(
+        open_sequence(DataConfig(dataset="replica", root=str(root))).class_names
+    )
