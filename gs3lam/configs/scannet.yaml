@@ -1,7 +1,7 @@
 # ScanNet (colour resized to the 640x480 depth, depth in mm): real Kinect-like data.
+# The loader itself brings the 1296x968 colour and labels to the depth size (K scaled).
 data:
   dataset: scannet
-  resize: [640, 480]
 tracking:
   iterations: 100  # supp. C.1
 expansion:

@@ -224,3 +224,16 @@ def test_pose_lookup_interpolates_or_takes_the_nearest():
         np.testing.assert_allclose(T[:3, 3], (q, -2 * q, 0.5), atol=1e-12)
         t_near = times[np.argmin(np.abs(times - q))]
         np.testing.assert_allclose(N[:3, 3], (t_near, -2 * t_near, 0.5), atol=1e-12)
+
+
+def test_float_depth_in_metres(tmp_path):
+    root = tmp_path / "seq"
+    truth = writers.write_folder(root, n=2, poses=None, labels=False)
+    for i in range(2):
+        (root / "depth" / f"{i:06d}.png").unlink()
+        depth = truth[i].depth.copy()
+        depth[0, :5] = np.nan  # holes as NaN: invalid
+        cv2.imwrite(str(root / "depth" / f"{i:06d}.tiff"), depth)
+    f = open_folder(root)[1]
+    assert (f.depth[0, :5] == 0).all()
+    np.testing.assert_array_equal(f.depth[1:], truth[1].depth[1:])  # exact: no depth_scale
