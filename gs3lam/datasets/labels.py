@@ -171,6 +171,12 @@ class Relabelled(RGBDSequence):
             names = tuple(f"class_{k}" for k in range(top + 1))
         self._names = names
         self._colors = None if label_map is None else label_map.colors
+        if names is not None and label_map is not None and label_map.remap:
+            stray = sorted(v for v in set(label_map.remap.values())
+                           if v >= len(names) and v != self._ignore)  # fmt: skip
+            if stray:
+                raise ValueError(f"label remap targets {stray[:5]} are not among the "
+                                 f"{len(names)} classes of the label map")  # fmt: skip
 
     def _pseudo_path(self, i: int) -> Path:
         return self.label_dir / f"{self.base.frame_name(i)}.png"

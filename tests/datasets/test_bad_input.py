@@ -274,6 +274,19 @@ def test_missing_root_and_oversized_crop(tmp_path):
         open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"), crop=12))
 
 
+def test_remap_target_outside_the_classes(tmp_path):
+    writers.write_folder(tmp_path / "seq")  # its labels.yaml has the demo's 12 classes
+    with pytest.raises(ValueError, match=r"label remap targets \[12\] are not among the 12"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 label_map=str(_remap_file(tmp_path))))  # fmt: skip
+
+
+def _remap_file(tmp_path: Path) -> Path:
+    path = tmp_path / "map.yaml"
+    path.write_text(yaml.safe_dump({"classes": [f"c{k}" for k in range(12)], "remap": {3: 12}}))
+    return path
+
+
 def test_camera_key_only_where_it_is_read(tmp_path):
     writers.write_replica(tmp_path / "seq")
     with pytest.raises(ValueError, match="data.camera is read by the tum and folder formats"):
