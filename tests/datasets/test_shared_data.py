@@ -95,7 +95,11 @@ def test_replica_synth_with_options():
     np.testing.assert_allclose(seq.K[:2, 2], [(589.5 + 0.5) / 2 - 0.5, (329.5 + 0.5) / 2 - 0.5])
     a, b = seq[0], seq[1]
     assert a.labels.shape == (330, 590) and a.depth.max() <= 2.5
-    assert set(np.unique(a.labels)) <= set(range(36))
+    # Labels are picked, never blended: each id is one of its 2x2 source block's (the
+    # authors' INTER_LINEAR resize would make up ids at class boundaries).
+    full = open_sequence(DataConfig(dataset="replica", root=str(root), last_frame=0))[0].labels
+    blocks = full[10:-10, 10:-10].reshape(330, 2, 590, 2).transpose(0, 2, 1, 3).reshape(330, 590, 4)
+    assert (blocks == a.labels[..., None]).any(-1).all()
     assert median_reprojection_dz(seq.K, a, b) < 0.01
 
 
