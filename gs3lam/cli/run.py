@@ -17,9 +17,10 @@ import torch
 
 from gs3lam.config import ConfigError, dump_config, load_config
 from gs3lam.datasets.factory import open_sequence
-from gs3lam.eval.run_eval import evaluate_run
+from gs3lam.eval.report import write_evaluation, write_per_frame
+from gs3lam.eval.run_eval import log_columns
 from gs3lam.io.checkpoint import load_checkpoint, save_checkpoint
-from gs3lam.io.run_outputs import write_map, write_metrics, write_trajectories
+from gs3lam.io.run_outputs import write_map, write_trajectories
 from gs3lam.slam.system import Slam, resolve_device, seed_everything
 
 logger = logging.getLogger("gs3lam")
@@ -114,14 +115,9 @@ def run(args: argparse.Namespace) -> int:
     write_trajectories(slam, run_dir)
     write_map(slam, run_dir)
     if cfg.eval.enabled:
-        metrics = evaluate_run(slam, every=cfg.eval.every)
-        write_metrics(run_dir, metrics)
-        summary = {k: metrics[k] for k in ("ate_rmse_cm", "psnr_db", "depth_l1_cm",
-                   "miou_percent", "seconds_per_frame") if k in metrics}  # fmt: skip
-        logger.info("metrics: %s", {k: round(v, 3) for k, v in summary.items()})
-        if (run_dir / "traj_gt.tum").exists():
-            logger.info("check with evo: evo_ape tum %s %s -a", run_dir / "traj_gt.tum",
-                        run_dir / "traj_est.tum")  # fmt: skip
+        write_evaluation(slam, run_dir, cfg.eval.every, plots=cfg.eval.plots)
+    else:
+        write_per_frame(run_dir, log_columns(slam.state.logs), len(slam.state.poses))
     return 0
 
 

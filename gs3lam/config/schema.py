@@ -604,11 +604,11 @@ class EvalConfig(_Section):
 
     _path: ClassVar[str] = "eval"
 
-    # LPIPS, SSIM and plots come with the evaluation suite (gs3lam-eval), not yet here.
-    enabled: bool = _field(True, "Compute metrics.json at the end of the run.")
+    enabled: bool = _field(True, "Compute metrics.json at the end of the run (gs3lam-eval).")
     every: int = _field(
         5, "Evaluate rendering metrics on every every-th frame (the authors' protocol: 5)."
     )
+    plots: bool = _field(True, "Write PNG plots into plots/ (needs matplotlib: the plots extra).")
 
     def _validate(self) -> None:
         self._at_least("every", 1)

@@ -1,10 +1,11 @@
-"""Per-frame rendering metrics: PSNR, depth L1 and the semantic confusion matrix."""
+"""Per-frame rendering metrics: PSNR, SSIM, depth L1 and the semantic confusion matrix."""
 
 from __future__ import annotations
 
 import math
 
 import torch
+import torch.nn.functional as F
 
 
 def psnr(rendered: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> float:
@@ -13,6 +14,37 @@ def psnr(rendered: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> fl
         return float("nan")
     err = ((rendered.clamp(0, 1) - target) ** 2).mean(-1)[mask].mean()
     return float(-10.0 * math.log10(max(float(err), 1e-12)))
+
+
+def ssim(rendered: torch.Tensor, target: torch.Tensor, window: int = 11, sigma: float = 1.5):
+    """Mean SSIM (Wang et al. 2004) of two [H, W, 3] images in [0, 1], clipped.
+
+    Gaussian window (11 x 11, sigma 1.5) statistics, C1 = 0.01^2, C2 = 0.03^2, averaged
+    over the window positions that fit inside the image (no padding) and over channels:
+    the convention of scikit-image (gaussian_weights=True) and pytorch-msssim's ssim.
+    """
+    h, w = target.shape[:2]
+    if min(h, w) < window:
+        raise ValueError(f"SSIM needs images of at least {window}x{window} pixels, got {w}x{h}")
+    a = rendered.clamp(0, 1).permute(2, 0, 1)[None].to(torch.float64)
+    b = target.clamp(0, 1).permute(2, 0, 1)[None].to(torch.float64)
+    x = torch.arange(window, dtype=torch.float64, device=a.device) - (window - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    c = a.shape[1]
+    kernel = (g[:, None] * g[None, :]).expand(c, 1, window, window)
+
+    def blur(img: torch.Tensor) -> torch.Tensor:
+        return F.conv2d(img, kernel, groups=c)
+
+    mu_a, mu_b = blur(a), blur(b)
+    var_a = blur(a * a) - mu_a**2
+    var_b = blur(b * b) - mu_b**2
+    cov = blur(a * b) - mu_a * mu_b
+    c1, c2 = 0.01**2, 0.03**2
+    num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
+    den = (mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2)
+    return float((num / den).mean())
 
 
 def depth_l1(rendered: torch.Tensor, target: torch.Tensor) -> float:

@@ -15,6 +15,7 @@ import torch
 
 from gs3lam.config import Config
 from gs3lam.datasets.base import RGBDSequence
+from gs3lam.eval.memory import cuda_max_allocated_mib, peak_rss_mib
 from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe
@@ -43,6 +44,9 @@ class FrameLog:
     tracking_ms_per_iteration: float
     mapping_ms_per_iteration: float
     seconds: float
+    # Peaks of the process up to this frame, MiB (nan: not measured, e.g. an old checkpoint).
+    peak_rss_mib: float = float("nan")
+    cuda_max_allocated_mib: float = float("nan")
 
 
 @dataclass
@@ -173,6 +177,8 @@ class Slam:
             tracking_ms_per_iteration=track_ms,
             mapping_ms_per_iteration=1e3 * mapped.seconds_per_iteration,
             seconds=time.perf_counter() - start,
+            peak_rss_mib=peak_rss_mib(),
+            cuda_max_allocated_mib=cuda_max_allocated_mib(self.device),
         )
         s.logs.append(log)
         s.next_frame = i + 1
