@@ -15,6 +15,9 @@ from gs3lam._version import __version__
 # Subcommand -> module whose ``main(argv)`` runs it (imported only when used).
 TOOLS = {
     "run": "gs3lam.cli.run",
+    "eval": "gs3lam.cli.eval",
+    "export": "gs3lam.cli.export",
+    "view": "gs3lam.cli.view",
 }
 
 

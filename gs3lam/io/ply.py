@@ -1,8 +1,11 @@
 """The SG-Field as a PLY file in the standard 3DGS layout, readable by common viewers.
 
-Properties: x y z nx ny nz f_dc_0..2 opacity scale_0..2 rot_0..3, with log
-scales, logit opacities, f_dc = (rgb - 0.5) / C0 (degree-0 spherical harmonics)
-and quaternions (w, x, y, z). Isotropic scales are written on all three axes.
+Properties, in the order of the original 3DGS code's files: x y z nx ny nz f_dc_0..2
+f_rest_0..44 opacity scale_0..2 rot_0..3, with log scales, logit opacities,
+f_dc = (rgb - 0.5) / C0 (degree-0 spherical harmonics) and quaternions (w, x, y, z).
+Isotropic scales are written on all three axes. The map has view-independent colour, so
+the 45 higher-order coefficients (f_rest, degree 3) are zeros: they are written because
+some viewers read a fixed degree-3 record; normals are zeros as in 3DGS files.
 """
 
 from __future__ import annotations
@@ -14,9 +17,11 @@ import numpy as np
 from gs3lam.io.atomic import atomic_open
 
 SH_C0 = 0.28209479177387814
+SH_REST = 45  # degree-3 coefficients beyond the DC term: 3 channels x 15
 PROPERTIES = (
-    "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-    "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+    "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+    *(f"f_rest_{i}" for i in range(SH_REST)),
+    "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
 )  # fmt: skip
 
 

@@ -92,9 +92,9 @@ def test_cli_writes_every_output(tmp_path, capsys):
     assert metrics["frames"] == 3
     n = metrics["gaussians"]
 
-    # map.ply: the 17 properties of the 3DGS layout, one row per Gaussian, equal to the field.
+    # map.ply: the 62 properties of the 3DGS layout, one row per Gaussian, equal to the field.
     ply = read_ply(out / "map.ply")
-    assert ply.dtype.names == PROPERTIES and len(PROPERTIES) == 17 and len(ply) == n
+    assert ply.dtype.names == PROPERTIES and len(PROPERTIES) == 62 and len(ply) == n
     state = load_checkpoint(out / "checkpoint")
     assert state["next_frame"] == 3 and len(state["poses"]) == 3
     field = state["field"]
