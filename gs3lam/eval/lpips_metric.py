@@ -21,11 +21,15 @@ def alexnet_weights_path() -> Path:
     return Path(torch.hub.get_dir()) / "checkpoints" / ALEXNET_FILE
 
 
+def installed(package: str) -> bool:
+    return importlib.util.find_spec(package) is not None
+
+
 def load_lpips(device: torch.device) -> tuple[Callable | None, str]:
     """-> (metric(rendered, target) -> float on [H, W, 3] images in [0, 1], "") or
     (None, "skipped: why")."""
     for package in ("lpips", "torchvision"):
-        if importlib.util.find_spec(package) is None:
+        if not installed(package):
             return None, f"skipped: the {package} package is not installed (pip install lpips)"
     weights = alexnet_weights_path()
     if not weights.is_file():

@@ -1,0 +1,87 @@
+"""PSNR, SSIM, depth L1 and IoU against values worked out by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gs3lam.eval.image import confusion_matrix, depth_l1, iou_from_confusion, psnr, ssim
+
+C1, C2 = 0.01**2, 0.03**2
+
+
+def image(h: int, w: int, seed: int) -> torch.Tensor:
+    return torch.rand(h, w, 3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+
+
+def test_psnr_of_a_known_error_and_its_mask():
+    target = torch.full((4, 5, 3), 0.5)
+    rendered = target + 0.1  # MSE 0.01 -> 20 dB
+    mask = torch.ones(4, 5, dtype=torch.bool)
+    rendered[0, 0] = 1.0  # a bad pixel outside the mask
+    mask[0, 0] = False
+    assert psnr(rendered, target, mask) == pytest.approx(20.0, abs=1e-4)
+    assert math.isnan(psnr(rendered, target, torch.zeros_like(mask)))
+
+
+def test_ssim_of_identical_images_is_one():
+    img = image(24, 30, 0)
+    assert ssim(img, img) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_ssim_of_two_constant_images():
+    """No variance: SSIM = (2 a b + C1) / (a^2 + b^2 + C1) at every window."""
+    a, b = 0.3, 0.7
+    img_a = torch.full((16, 20, 3), a, dtype=torch.float64)  # double, like the formula
+    img_b = torch.full((16, 20, 3), b, dtype=torch.float64)
+    value = ssim(img_a, img_b)
+    assert value == pytest.approx((2 * a * b + C1) / (a * a + b * b + C1), rel=1e-9)
+
+
+def test_ssim_of_one_window_matches_the_formula():
+    """An 11x11 image holds exactly one window: Gaussian-weighted means, variances and
+    covariance written out per channel."""
+    x, y = image(11, 11, 1), image(11, 11, 2)
+    g = np.exp(-((np.arange(11) - 5.0) ** 2) / (2 * 1.5**2))
+    w = np.outer(g, g) / np.outer(g, g).sum()
+    values = []
+    for c in range(3):
+        a, b = x[..., c].numpy(), y[..., c].numpy()
+        ma, mb = (w * a).sum(), (w * b).sum()
+        va, vb = (w * a * a).sum() - ma**2, (w * b * b).sum() - mb**2
+        cov = (w * a * b).sum() - ma * mb
+        values.append((2 * ma * mb + C1) * (2 * cov + C2) / ((ma**2 + mb**2 + C1) * (va + vb + C2)))
+    assert ssim(x, y) == pytest.approx(np.mean(values), rel=1e-9)
+    assert ssim(x, y) < 0.5  # independent noise images are dissimilar
+
+
+def test_ssim_rejects_images_smaller_than_its_window():
+    with pytest.raises(ValueError, match="11x11"):
+        ssim(image(8, 20, 0), image(8, 20, 1))
+
+
+def test_depth_l1_over_valid_pixels_only():
+    target = torch.tensor([[1.0, 2.0], [0.0, 4.0]])  # one invalid pixel
+    rendered = torch.tensor([[1.5, 2.0], [9.0, 3.0]])
+    assert depth_l1(rendered, target) == pytest.approx((0.5 + 0.0 + 1.0) / 3)
+
+
+def test_iou_over_present_classes_with_ignored_and_absent_ones():
+    """K = 4, ignore index 0. Ground truth 1 1 1 1 2 2 0 0, prediction 1 1 3 2 2 2 1 3.
+    Class 1: TP 2, FN 2, FP 0 -> 1/2. Class 2: TP 2, FP 1 -> 2/3. Class 3 is predicted but
+    absent from the ground truth, class 0 is ignored: neither enters the mean."""
+    labels = torch.tensor([1, 1, 1, 1, 2, 2, 0, 0])
+    pred = torch.tensor([1, 1, 3, 2, 2, 2, 1, 3])
+    conf = confusion_matrix(pred, labels, 4, ignore_index=0)
+    assert int(conf.sum()) == 6 and int(conf[1, 3]) == 1 and int(conf[1, 2]) == 1
+    miou, per_class = iou_from_confusion(conf)
+    assert set(per_class) == {1, 2}
+    assert per_class[1] == pytest.approx(0.5) and per_class[2] == pytest.approx(2 / 3)
+    assert miou == pytest.approx((0.5 + 2 / 3) / 2)
+    # Without an ignore index, class 0 is present and never predicted: IoU 0.
+    miou_all, per_all = iou_from_confusion(confusion_matrix(pred, labels, 4, None))
+    assert per_all[0] == 0.0 and len(per_all) == 3
+    assert math.isnan(iou_from_confusion(torch.zeros(3, 3, dtype=torch.int64))[0])
