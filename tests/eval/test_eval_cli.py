@@ -19,7 +19,8 @@ from gs3lam.io.checkpoint import load_checkpoint
 PLOTS = {"trajectory_top.png", "trajectory_3d.png", "per_frame_metrics.png", "losses.png",
          "gaussians.png", "renders.png", "confusion.png"}  # fmt: skip
 POSITIVE = ("render_fps", "tracking_ms_per_iteration", "mapping_ms_per_iteration",
-            "seconds_per_frame", "first_frame_seconds", "total_seconds", "peak_rss_mib")  # fmt: skip
+            "seconds_per_frame", "first_frame_seconds", "total_seconds",
+            "peak_rss_mib")  # fmt: skip
 
 
 @pytest.fixture
