@@ -13,10 +13,17 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from pathlib import Path
+
+import numpy as np
 
 from gs3lam.config import ConfigError
 from gs3lam.eval.reload import reload_run
 from gs3lam.eval.report import write_evaluation
+from gs3lam.io.run_outputs import write_trajectories
+from gs3lam.io.tum import read_tum
+
+logger = logging.getLogger("gs3lam")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -31,6 +38,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def write_missing_trajectories(slam, run_dir: Path) -> None:
+    """A killed run has a checkpoint but no (or older) TUM files: write them from it, so that
+    the evo commands in metrics.json work on what was evaluated."""
+    path = run_dir / "traj_est.tum"
+    if path.is_file():
+        poses = read_tum(path)[1]
+        if len(poses) == len(slam.state.poses) and np.allclose(
+            poses[:, :3, 3], np.stack([p[:3, 3].numpy() for p in slam.state.poses]), atol=1e-6
+        ):
+            return
+    logger.info("writing the trajectories of the checkpoint's %d frames", len(slam.state.poses))
+    write_trajectories(slam, run_dir)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -39,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         slam = reload_run(args.run_dir, args.device)
+        write_missing_trajectories(slam, Path(args.run_dir))
         every = args.every or slam.cfg.eval.every
         write_evaluation(slam, args.run_dir, every, plots=not args.no_plots,
                          lpips=not args.no_lpips)  # fmt: skip

@@ -37,7 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"gs3lam-view: error: {exc}", file=sys.stderr)
         return 2
-    print(f"gs3lam-view: serving {args.run_dir} at http://{args.host}:{args.port} (Ctrl-C stops)")
+    # viser moves to the next free port when the asked one is taken: print the real one.
+    url = f"http://{server.get_host()}:{server.get_port()}"
+    print(f"gs3lam-view: serving {args.run_dir} at {url} (Ctrl-C stops)")
     try:
         while True:
             time.sleep(1.0)

@@ -89,7 +89,10 @@ def test_eval_rewrites_what_the_run_wrote(run_copy, caplog):
 
 def test_eval_options(run_copy):
     shutil.rmtree(run_copy / PLOTS_DIR)
+    written = (run_copy / "traj_est.tum").read_text()
+    (run_copy / "traj_est.tum").unlink()  # as after a killed run: the checkpoint has them
     assert main([str(run_copy), "--no-plots", "--no-lpips", "--every", "2"]) == 0
+    assert (run_copy / "traj_est.tum").read_text() == written
     m = read_metrics(run_copy)
     assert not (run_copy / PLOTS_DIR).exists()
     assert m["evaluated_frames"] == [0, 2]
