@@ -12,6 +12,7 @@ import numpy as np
 
 try:
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 except ImportError as exc:  # the optional extra
     raise ImportError(
         "plots need matplotlib: pip install 'gs3lam[plots]' (or turn them off with --no-plots)"
@@ -74,6 +75,13 @@ def plot_trajectory(ev: Evaluation, out: Path) -> list[Path]:
     for pts, color, style, label in _trajectory_lines(gt, est):
         if pts is not None:
             ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], style, color=color, label=label)
+    # Equal scales on the three axes (a cube around the centres), so shapes are not distorted.
+    both = ref if gt is None else np.concatenate([est, gt])
+    mid = 0.5 * (both.min(0) + both.max(0))
+    half = 0.5 * max(float(np.ptp(both, axis=0).max()), 1e-3)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -103,6 +111,7 @@ def plot_per_frame(ev: Evaluation, out: Path) -> list[Path]:
     ax_psnr.plot(x, y, "C2.-")
     ax_psnr.set_ylabel("PSNR (dB)")
     ax_psnr.set_xlabel("frame")
+    ax_psnr.xaxis.set_major_locator(MaxNLocator(integer=True))
     paths = [_save(fig, out / "per_frame_metrics.png")]
 
     fig = Figure(figsize=(8, 4))
