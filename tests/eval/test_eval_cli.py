@@ -113,3 +113,19 @@ def test_eval_errors_name_the_problem(capsys, tmp_path, run_copy):
     assert "--every" in fails(capsys, [str(run_copy), "--every", "0"])
     shutil.rmtree(run_copy / "checkpoint")
     assert "checkpoint" in fails(capsys, [str(run_copy)])
+
+
+def test_per_frame_csv_of_the_loop_records(tmp_path):
+    """What gs3lam-run writes with eval.enabled=false: the loop's records, blanks for nan."""
+    from gs3lam.eval.report import write_per_frame
+    from gs3lam.eval.run_eval import LOG_COLUMNS, log_columns
+    from gs3lam.slam.system import FrameLog
+
+    logs = [FrameLog(i, float("nan") if i == 0 else 2.0 / i, 0.1, 100 + i, 5, 1, 3.0, 4.0, 0.5)
+            for i in range(3)]  # fmt: skip
+    write_per_frame(tmp_path, log_columns(logs), 3)
+    rows = list(csv.DictReader((tmp_path / PER_FRAME_CSV).open()))
+    assert list(rows[0]) == ["frame", *LOG_COLUMNS]
+    assert [r["gaussians"] for r in rows] == ["100", "101", "102"]
+    assert rows[0]["tracking_loss"] == "" and float(rows[2]["tracking_loss"]) == 1.0
+    assert rows[1]["peak_rss_mib"] == ""  # not measured: nan by default
