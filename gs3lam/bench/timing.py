@@ -6,9 +6,6 @@ of asynchronous launches.
 """
 
 import logging
-import os
-import platform
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Optional, Union
@@ -16,6 +13,7 @@ from typing import Any, Callable, Optional, Union
 import torch
 
 from gs3lam.bench.boxroom import BoxRoomScene
+from gs3lam.bench.memory import measure_peak_memory
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +44,8 @@ class TimingStats:
 
 @dataclass(frozen=True)
 class RasterizeTiming:
-    """Forward-only and forward+backward timings of one scene; peak memory on CUDA only."""
+    """Forward-only and forward+backward timings of one scene, with peak memory (see
+    `gs3lam.bench.memory` for how it is measured on each device; None where it cannot be)."""
 
     forward: TimingStats
     forward_backward: TimingStats
@@ -75,16 +74,27 @@ def median_ms(fn: Callable[[], Any], warmup: int, iters: int, device: DeviceLike
     device = torch.device(device)
     for _ in range(warmup):
         fn()
+    return stats_of(time_calls(fn, iters, device))
+
+
+def time_calls(fn: Callable[[], Any], iters: int, device: DeviceLike) -> list[float]:
+    """`iters` calls of `fn`, each timed on its own (ms): CUDA events or the host clock."""
+    device = torch.device(device)
     if device.type == "cuda":
-        times = _time_cuda(fn, iters, device)
-    else:
-        times = _time_host(fn, iters)
-    times.sort()
+        return _time_cuda(fn, iters, device)
+    return _time_host(fn, iters)
+
+
+def stats_of(times_ms: list[float]) -> TimingStats:
+    """Median and 10th/90th percentiles of a non-empty list of times in ms."""
+    if not times_ms:
+        raise ValueError("no times to summarise")
+    ordered = sorted(times_ms)
     return TimingStats(
-        median_ms=_quantile(times, 0.5),
-        p10_ms=_quantile(times, 0.1),
-        p90_ms=_quantile(times, 0.9),
-        iters=iters,
+        median_ms=_quantile(ordered, 0.5),
+        p10_ms=_quantile(ordered, 0.1),
+        p90_ms=_quantile(ordered, 0.9),
+        iters=len(ordered),
     )
 
 
@@ -134,27 +144,6 @@ def time_rasterize(
     )
 
 
-def environment_info(device: DeviceLike) -> dict[str, Any]:
-    """What a benchmark result depends on besides the code: versions, device, threads."""
-    device = torch.device(device)
-    if device.type == "cuda":
-        device_name = torch.cuda.get_device_name(device)
-    else:
-        device_name = _cpu_model_name()
-    return {
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "torch_version": torch.__version__,
-        "torch_cuda_version": torch.version.cuda,
-        "device": str(device),
-        "device_name": device_name,
-        "torch_num_threads": torch.get_num_threads(),
-        "cpu_count": os.cpu_count(),
-        # The native CPU path uses OpenMP, whose thread count torch's setting may not govern.
-        "omp_num_threads_env": os.environ.get("OMP_NUM_THREADS"),
-    }
-
-
 def _l1_of_outputs(output: Any) -> torch.Tensor:
     terms = []
     for name in RENDERED_OUTPUTS:
@@ -169,12 +158,9 @@ def _l1_of_outputs(output: Any) -> torch.Tensor:
 def _timed_with_peak_memory(
     fn: Callable[[], Any], warmup: int, iters: int, device: torch.device
 ) -> tuple[TimingStats, Optional[int]]:
-    if device.type != "cuda":
-        return median_ms(fn, warmup, iters, device), None
-    torch.cuda.synchronize(device)
-    torch.cuda.reset_peak_memory_stats(device)
-    stats = median_ms(fn, warmup, iters, device)
-    return stats, int(torch.cuda.max_memory_allocated(device))
+    with measure_peak_memory(device) as peak:
+        stats = median_ms(fn, warmup, iters, device)
+    return stats, peak.bytes
 
 
 def _time_cuda(fn: Callable[[], Any], iters: int, device: torch.device) -> list[float]:
@@ -208,14 +194,3 @@ def _quantile(sorted_values: list[float], q: float) -> float:
     upper = min(lower + 1, len(sorted_values) - 1)
     weight = position - lower
     return sorted_values[lower] * (1.0 - weight) + sorted_values[upper] * weight
-
-
-def _cpu_model_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()

@@ -5,7 +5,7 @@ mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -168,8 +168,12 @@ def map_frame(
     scene_radius: float,
     generator: torch.Generator,
     ignore_index: int | None = None,
+    on_iteration: Callable[[], None] | None = None,
 ) -> MappingResult:
-    """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s."""
+    """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s.
+
+    on_iteration: called at every iteration boundary (iterations + 1 calls), as in tracking.
+    """
     extra = {"decoder": decoder} if decoder is not None else {}
     optimizer = make_optimizer(field, s.lrs, extra)
     window = []
@@ -180,6 +184,8 @@ def map_frame(
     pruned, first, last = 0, float("nan"), float("nan")
     start = time.perf_counter()
     for it in range(iterations):
+        if on_iteration is not None:
+            on_iteration()
         if it in s.prune_at:
             pruned += prune(field, optimizer, s, scene_radius)
         if s.keyframe_strategy == "rskm":
@@ -195,6 +201,8 @@ def map_frame(
         value = float(loss.detach())
         first = value if it == 0 else first
         last = value
+    if on_iteration is not None:
+        on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
     elapsed = time.perf_counter() - start
     return MappingResult(first, last, pruned, elapsed / max(1, iterations))

@@ -97,6 +97,9 @@ class Slam:
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
         self._keyframe_cache: dict[int, FrameTensors] = {}
+        # Optional timing hook: called with "tracking", "mapping" or "first_frame_mapping" at
+        # every iteration boundary of that stage (gs3lam-bench slam uses it).
+        self.iteration_hook: Callable[[str], None] | None = None
 
     # -- frames -------------------------------------------------------------------------
 
@@ -137,8 +140,13 @@ class Slam:
         result = map_frame(
             s.field, s.decoder, frame, c2w, [], self.mapping, cfg.mapping.first_frame_iterations,
             s.scene_radius, s.generator, self.sequence.ignore_index,
+            self._hook("first_frame_mapping"),
         )  # fmt: skip
         return result, int(valid.sum())
+
+    def _hook(self, stage: str) -> Callable[[], None] | None:
+        hook = self.iteration_hook
+        return None if hook is None else lambda: hook(stage)
 
     def step(self) -> FrameLog:
         """Processes frame state.next_frame."""
@@ -153,13 +161,14 @@ class Slam:
             prev2 = s.poses[i - 2] if i >= 2 and cfg.tracking.constant_velocity else None
             guess = predict_constant_velocity(s.poses[i - 1], prev2)
             tracked = track_frame(s.field, s.decoder, frame, guess, self.track,
-                                  self.sequence.ignore_index)  # fmt: skip
+                                  self.sequence.ignore_index, self._hook("tracking"))  # fmt: skip
             s.poses.append(tracked.c2w)
             track_loss, track_ms = tracked.best_loss, 1e3 * tracked.seconds_per_iteration
             added = expand(s.field, frame, tracked.c2w, self.expansion, s.generator, self.init)
             mapped = map_frame(
                 s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
                 cfg.mapping.iterations, s.scene_radius, s.generator, self.sequence.ignore_index,
+                self._hook("mapping"),
             )  # fmt: skip
         if i % cfg.mapping.keyframe_every == 0:
             s.keyframe_ids.append(i)

@@ -4,6 +4,7 @@ is optimised against the frozen SG-Field through the rasterizer's pose gradient.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -89,8 +90,13 @@ def track_frame(
     c2w_init: torch.Tensor,
     s: TrackingSettings,
     ignore_index: int | None = None,
+    on_iteration: Callable[[], None] | None = None,
 ) -> TrackingResult:
-    """Adam on the world-to-camera quaternion and translation; keeps the best pose."""
+    """Adam on the world-to-camera quaternion and translation; keeps the best pose.
+
+    on_iteration: called at every iteration boundary (before the first iteration, between
+    iterations, after the last), e.g. by gs3lam-bench to time each iteration.
+    """
     w2c = invert_rigid(c2w_init.to(torch.float64))
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
@@ -104,6 +110,8 @@ def track_frame(
     start = time.perf_counter()
     try:
         for it in range(s.iterations):
+            if on_iteration is not None:
+                on_iteration()
             viewmat = pose_matrix(quat, trans)
             loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index)
             value = float(loss.detach())
@@ -115,6 +123,8 @@ def track_frame(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+        if on_iteration is not None:
+            on_iteration()
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
