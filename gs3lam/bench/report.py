@@ -111,7 +111,8 @@ def raster_chart(path: Path, rows: Sequence[dict[str, Any]]) -> str | None:
             ax.bar(xs, ys, width, label=backend)
         ax.set_xticks([g + width * (len(backends) - 1) / 2 for g in range(len(groups))])
         ax.set_xticklabels([f"{n:,}\n{w}x{h}" for w, h, n in groups])
-        ax.set_ylabel("median ms per call")
+        ax.set_ylabel("median ms per call (log scale)")
+        ax.set_yscale("log")
         ax.set_title("forward (all outputs)" if phase == "forward" else "forward + backward")
         ax.legend()
     return _save(fig, plt, path)
@@ -122,18 +123,18 @@ def raster_chart(path: Path, rows: Sequence[dict[str, Any]]) -> str | None:
 
 
 def slam_lines(result: dict[str, Any]) -> list[str]:
-    lines = [f"{'stage':<22} {'iterations':>10} {'median ms':>10} {'p10-p90 ms':>17}"]
+    lines = [f"{'stage':<32} {'iterations':>10} {'median ms':>10} {'p10-p90 ms':>17}"]
     for stage in ("first_frame_mapping", "tracking", "mapping"):
         stats = result["summary"].get(f"{stage}_ms_per_iteration")
         if stats:
             lines.append(
-                f"{stage + ' / iteration':<22} {stats['iters']:>10} "
+                f"{stage + ' / iteration':<32} {stats['iters']:>10} "
                 f"{stats['median_ms']:>10.2f} {_spread(stats):>17}"
             )
     frame = result["summary"].get("frame_ms")
     if frame:
         lines.append(
-            f"{'frame (after first)':<22} {frame['iters']:>10} "
+            f"{'frame (after first)':<32} {frame['iters']:>10} "
             f"{frame['median_ms']:>10.1f} {_spread(frame):>17}"
         )
     lines.append(
@@ -155,9 +156,9 @@ def slam_chart(path: Path, result: dict[str, Any]) -> str | None:
         if stats:
             names.append(stage.replace("_", " "))
             values.append(stats["median_ms"])
-    axes[0].bar(names, values)
+    axes[0].bar(range(len(names)), values, tick_label=names)
     axes[0].set_ylabel("median ms per iteration")
-    axes[1].bar([str(f["index"]) for f in frames], [f["seconds"] for f in frames])
+    axes[1].bar([f["index"] for f in frames], [f["seconds"] for f in frames])
     axes[1].set_xlabel("frame")
     axes[1].set_ylabel("seconds")
     axes[1].set_title("per-frame time")

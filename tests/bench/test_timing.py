@@ -99,7 +99,9 @@ def test_time_rasterize_runs_forward_without_grad_and_backward_into_every_input(
 
     assert result.forward.iters == 2 and result.forward_backward.iters == 2
     assert result.forward.median_ms >= 0 and result.forward_backward.median_ms >= 0
-    assert result.peak_memory_forward_bytes is None  # CPU: not measured
+    # CPU: sampled RSS growth (gs3lam.bench.memory), a byte count where /proc is readable.
+    for peak in (result.peak_memory_forward_bytes, result.peak_memory_forward_backward_bytes):
+        assert peak is None or (isinstance(peak, int) and peak >= 0)
     assert set(result.as_dict()) == {
         "forward",
         "forward_backward",
