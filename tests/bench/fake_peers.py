@@ -41,8 +41,17 @@ class GaussianRasterizer(torch.nn.Module):
         super().__init__()
         self.raster_settings = raster_settings
 
-    def forward(self, means3D, means2D, opacities, shs=None, colors_precomp=None, scales=None,
-                rotations=None, cov3D_precomp=None):  # fmt: skip
+    def forward(
+        self,
+        means3D,
+        means2D,
+        opacities,
+        shs=None,
+        colors_precomp=None,
+        scales=None,
+        rotations=None,
+        cov3D_precomp=None,
+    ):
         GaussianRasterizer.calls += 1
         st = self.raster_settings
         n = means3D.shape[0]
@@ -58,8 +67,12 @@ class GaussianRasterizer(torch.nn.Module):
         w2c = st.viewmatrix[0].T
         proj = st.projmatrix[0].T @ torch.linalg.inv(w2c)  # P, OpenGL-style
         last_row = torch.tensor([0.0, 0.0, 1.0, 0.0])
-        if not (torch.allclose(proj[3], last_row, atol=1e-5) and proj[0, 1] == 0
-                and proj[1, 0] == 0 and abs(float(proj[0, 3])) < 1e-5):  # fmt: skip
+        if not (
+            torch.allclose(proj[3], last_row, atol=1e-5)
+            and proj[0, 1] == 0
+            and proj[1, 0] == 0
+            and abs(float(proj[0, 3])) < 1e-5
+        ):
             raise ValueError("projmatrix is not viewmatrix @ a transposed pinhole projection")
         fx, fy = proj[0, 0] * width / 2, proj[1, 1] * height / 2
         # The covariance uses the focal length from tanfov, the mean the projection matrix.
@@ -68,12 +81,26 @@ class GaussianRasterizer(torch.nn.Module):
         # ndc2Pix: pixel = fx x / z + cx_peer - 0.5 with pixel u centred at u, as in gs3lam.
         cx = (proj[0, 2] * width + width) / 2 - 0.5
         cy = (proj[1, 2] * height + height) / 2 - 0.5
-        K = torch.stack([torch.stack([fx, fx * 0, cx]), torch.stack([fy * 0, fy, cy]),
-                         torch.tensor([0.0, 0.0, 1.0])])  # fmt: skip
+        K = torch.stack(
+            [
+                torch.stack([fx, fx * 0, cx]),
+                torch.stack([fy * 0, fy, cy]),
+                torch.tensor([0.0, 0.0, 1.0]),
+            ]
+        )
         out = gs3lam.rasterize(
-            means3D, rotations, scales * st.scale_modifier, opacities[:, 0], colors_precomp,
-            w2c.contiguous(), K, width, height, background=st.bg, near=INRIA_NEAR_CULL,
-        )  # fmt: skip
+            means3D,
+            rotations,
+            scales * st.scale_modifier,
+            opacities[:, 0],
+            colors_precomp,
+            w2c.contiguous(),
+            K,
+            width,
+            height,
+            background=st.bg,
+            near=INRIA_NEAR_CULL,
+        )
         return out.color.permute(2, 0, 1), out.radii, out.depth.permute(2, 0, 1)
 
 
@@ -84,11 +111,34 @@ def fake_inria_module() -> types.ModuleType:
     return module
 
 
-def rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
-                  near_plane=0.01, far_plane=1e10, radius_clip=0.0, eps2d=0.3, sh_degree=None,
-                  packed=True, tile_size=16, backgrounds=None, render_mode="RGB",
-                  sparse_grad=False, absgrad=False, rasterize_mode="classic", channel_chunk=32,
-                  distributed=False, camera_model="pinhole", segmented=False, covars=None):  # fmt: skip
+def rasterization(
+    means,
+    quats,
+    scales,
+    opacities,
+    colors,
+    viewmats,
+    Ks,
+    width,
+    height,
+    near_plane=0.01,
+    far_plane=1e10,
+    radius_clip=0.0,
+    eps2d=0.3,
+    sh_degree=None,
+    packed=True,
+    tile_size=16,
+    backgrounds=None,
+    render_mode="RGB",
+    sparse_grad=False,
+    absgrad=False,
+    rasterize_mode="classic",
+    channel_chunk=32,
+    distributed=False,
+    camera_model="pinhole",
+    segmented=False,
+    covars=None,
+):
     """gsplat.rasterization's signature and shape checks (1.x, one camera)."""
     n = means.shape[0]
     assert quats.shape == (n, 4) and scales.shape == (n, 3) and opacities.shape == (n,)
@@ -98,9 +148,20 @@ def rasterization(means, quats, scales, opacities, colors, viewmats, Ks, width, 
     K = Ks[0].clone()
     K[0, 2] -= 0.5  # gsplat centres pixel u at u + 0.5; gs3lam at u
     K[1, 2] -= 0.5
-    out = gs3lam.rasterize(means, quats, scales, opacities, colors[:, :3], viewmats[0], K,
-                           width, height, features=colors[:, 3:], near=near_plane,
-                           far=far_plane)  # fmt: skip
+    out = gs3lam.rasterize(
+        means,
+        quats,
+        scales,
+        opacities,
+        colors[:, :3],
+        viewmats[0],
+        K,
+        width,
+        height,
+        features=colors[:, 3:],
+        near=near_plane,
+        far=far_plane,
+    )
     channels = torch.cat([out.color, out.features], dim=-1)
     if render_mode.endswith("ED"):
         depth = out.depth / out.alpha.clamp_min(1e-10)

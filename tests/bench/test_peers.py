@@ -39,8 +39,16 @@ def no_peers(monkeypatch):
 
 
 def settings(tmp_path=None, isotropic=True, **kw):
-    return RasterSettings(sizes=[3000], resolutions=[(64, 48)], device=CPU, isotropic=isotropic,
-                          warmup=0, iters=1, check_image_dir=tmp_path, **kw)  # fmt: skip
+    return RasterSettings(
+        sizes=[3000],
+        resolutions=[(64, 48)],
+        device=CPU,
+        isotropic=isotropic,
+        warmup=0,
+        iters=1,
+        check_image_dir=tmp_path,
+        **kw,
+    )
 
 
 def by_backend(rows):
@@ -124,8 +132,10 @@ def test_splatam_adapter_gives_gradients_to_the_map_and_the_pose(fake_peers):
     scene = benchmark_scene(make_boxroom(2000, 48, 36, 4, isotropic=True))
     render = splatam_backend().make(scene)
     kw = scene.as_kwargs()
-    leaves = {k: kw[k].clone().requires_grad_(True)
-              for k in ("means", "scales", "opacities", "colors", "viewmat")}  # fmt: skip
+    leaves = {
+        k: kw[k].clone().requires_grad_(True)
+        for k in ("means", "scales", "opacities", "colors", "viewmat")
+    }
     out = render(**{**kw, **leaves})
     assert out.color.shape == (36, 48, 3) and out.depth.shape == (36, 48, 2)
     assert out.alpha.shape == (36, 48, 1) and out.features.shape == (36, 48, 0)
