@@ -2,6 +2,7 @@
 gs3lam after undoing the peer's conventions: a right conversion gives our image, a wrong one
 is caught by the image check and the peer is not timed."""
 
+import dataclasses
 import sys
 from typing import NamedTuple
 
@@ -11,6 +12,7 @@ import torch
 import gs3lam
 from gs3lam.bench import peers
 from gs3lam.bench.boxroom import make_boxroom
+from gs3lam.bench.image_check import compare_images
 from gs3lam.bench.peers import (
     MAX_OPACITY,
     NEAR_PLANE,
@@ -197,3 +199,33 @@ def test_a_broken_peer_install_is_reported(monkeypatch):
     monkeypatch.setattr(peers.importlib, "import_module", broken_import)
     with pytest.raises(PeerUnavailable, match="import failed: OSError: libcudart"):
         gsplat_backend().make(make_boxroom(10, 8, 6))
+
+
+def off_centre(scene):
+    K = scene.K.clone()
+    K[0, 2] += 7.3
+    K[1, 2] -= 4.1
+    return dataclasses.replace(scene, K=K)
+
+
+def test_an_off_centre_principal_point_is_converted_too(fake_peers):
+    scene = off_centre(benchmark_scene(make_boxroom(3000, 64, 48, 4, isotropic=True)))
+    ours = gs3lam.rasterize(**scene.as_kwargs(), near=NEAR_PLANE).color
+    for backend in (splatam_backend(), gsplat_backend()):
+        theirs = backend.make(scene)(**scene.as_kwargs()).color
+        torch.testing.assert_close(theirs, ours, atol=1e-5, rtol=0)
+
+
+def test_a_mirrored_principal_point_is_caught(fake_peers, monkeypatch):
+    projection = peers.inria_projection
+
+    def mirrored(K, width, height, znear, zfar):
+        P = projection(K, width, height, znear, zfar)
+        P[0, 2] = -P[0, 2]  # cx measured from the right edge
+        return P
+
+    monkeypatch.setattr(peers, "inria_projection", mirrored)
+    scene = off_centre(benchmark_scene(make_boxroom(3000, 64, 48, 4, isotropic=True)))
+    ours = gs3lam.rasterize(**scene.as_kwargs(), near=NEAR_PLANE).color
+    theirs = splatam_backend().make(scene)(**scene.as_kwargs()).color
+    assert not compare_images(ours, theirs).passed
