@@ -13,6 +13,8 @@ import torch
 from gs3lam._version import __version__
 from gs3lam.bench.memory import memory_method
 
+NVIDIA_VERSION_FILE = "/proc/driver/nvidia/version"
+
 
 def environment_info(device: torch.device | str) -> dict[str, Any]:
     device = torch.device(device)
@@ -51,7 +53,7 @@ def native_build_info() -> dict[str, Any]:
 def nvidia_driver_version() -> str | None:
     """The NVIDIA kernel driver version (torch does not report it)."""
     try:
-        with open("/proc/driver/nvidia/version", encoding="utf-8") as version_file:
+        with open(NVIDIA_VERSION_FILE, encoding="utf-8") as version_file:
             for word in version_file.readline().split():
                 if word[:1].isdigit() and "." in word:
                     return word
