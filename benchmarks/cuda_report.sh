@@ -3,8 +3,9 @@
 # in .device/bench_build, which is not carried), then runs the gs3lam-bench stages asked for. Each step has its own
 # time limit and log; a failed step does not stop the others.
 #
-#   bash benchmarks/cuda_report.sh                # raster slam fps (the default stages)
-#   bash benchmarks/cuda_report.sh peers raster   # install and compile peer wheels first
+#   bash benchmarks/cuda_report.sh            # raster slam fps (the default stages)
+#   bash benchmarks/cuda_report.sh peers      # install and compile peer wheels (minutes)
+#   bash benchmarks/cuda_report.sh raster     # again, now with the peers
 #
 # Stages: build (implied by the others), peers (pip-installs .device/bench/whl/*.whl and
 # compiles gsplat's CUDA code on a tiny call: minutes), raster, slam, fps.
