@@ -93,7 +93,7 @@ if wants fps; then
       --json "$RESULTS/fps_demo.json"
   if [ -d "$REPLICA" ]; then
     step run_replica 240 python -m gs3lam.cli.run --config replica_office0 \
-      "data.root=$REPLICA" --output /tmp/run_replica --device cuda --no-progress &&
+      --output /tmp/run_replica --device cuda --no-progress "data.root=$REPLICA" &&
       step fps_replica 100 "${BENCH[@]}" fps /tmp/run_replica --device cuda \
         --json "$RESULTS/fps_replica.json"
   fi
