@@ -1,5 +1,6 @@
 """gs3lam-bench on tiny settings: every subcommand runs and writes valid JSON (and a chart)."""
 
+import importlib.util
 import json
 import shutil
 import sys
@@ -25,6 +26,14 @@ ENVIRONMENT_KEYS = {
     "gs3lam_build",
     "memory_method",
 }
+
+
+def assert_chart(path):
+    """A PNG where matplotlib is installed (the bench extra), none otherwise (CI's venv)."""
+    if importlib.util.find_spec("matplotlib") is None:
+        assert not path.exists()
+    else:
+        assert path.stat().st_size > 0
 
 
 def read_report(path, benchmark):
@@ -64,7 +73,7 @@ def test_raster_writes_rows_for_every_size_and_backend(tmp_path, monkeypatch, ca
         assert row["forward_fps"] == pytest.approx(1e3 / row["forward"]["median_ms"])
     assert rows[1]["image_check"]["passed"] and "gs3lam_speedup" in rows[1]
     assert report["settings"]["iters"] == 2 and report["settings"]["resolutions"] == ["32x24"]
-    assert (tmp_path / "raster.png").stat().st_size > 0
+    assert_chart(tmp_path / "raster.png")
     text = capsys.readouterr().out
     assert "not installed" in text and "gs3lam x" in text and "device:" in text
 
@@ -86,7 +95,7 @@ def test_slam_times_every_iteration_of_every_stage(tmp_path):
     assert result["sequence"]["width"] == 40 and result["final_gaussians"] > 0
     # An iteration lies inside its frame.
     assert summary["tracking_ms_per_iteration"]["median_ms"] < summary["frame_ms"]["median_ms"]
-    assert (tmp_path / "slam.png").is_file()
+    assert_chart(tmp_path / "slam.png")
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +122,7 @@ def test_fps_renders_every_frame_of_a_finished_run(finished_run, tmp_path, sourc
     assert result["n_features"] == 16
     assert result["fps_median"] == pytest.approx(1e3 / result["frame_ms"]["median_ms"])
     assert ("latest.pt" in result["map_source"]) == (source == "checkpoint")
-    assert (tmp_path / "fps.png").is_file()
+    assert_chart(tmp_path / "fps.png")
 
 
 def test_missing_matplotlib_is_said_and_json_still_written(tmp_path, monkeypatch, capsys):
