@@ -18,6 +18,7 @@ TOOLS = {
     "eval": "gs3lam.cli.eval",
     "export": "gs3lam.cli.export",
     "view": "gs3lam.cli.view",
+    "bench": "gs3lam.cli.bench",
 }
 
 

@@ -4,6 +4,7 @@ is optimised against the frozen SG-Field through the rasterizer's pose gradient.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -92,11 +93,14 @@ def track_frame(
     c2w_init: torch.Tensor,
     s: TrackingSettings,
     ignore_index: int | None = None,
+    on_iteration: Callable[[], None] | None = None,
 ) -> TrackingResult:
     """Adam on the world-to-camera quaternion and translation; keeps the best pose.
 
     The loop never waits for the GPU: the best pose is kept on the device and
-    the losses are read once, at the end.
+    the losses are read once, at the end. on_iteration: called at every
+    iteration boundary (before the first iteration, between iterations, after
+    the last), e.g. by gs3lam-bench to time each iteration.
     """
     w2c = invert_rigid(c2w_init.to(torch.float64))
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
@@ -115,6 +119,8 @@ def track_frame(
         # The map is frozen while tracking: activate it once for all iterations.
         inputs = {k: v.detach() for k, v in field.render_inputs().items()}
         for it in range(s.iterations):
+            if on_iteration is not None:
+                on_iteration()
             viewmat = pose_matrix(quat, trans)
             loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs)
             value = loss.detach()
@@ -128,6 +134,8 @@ def track_frame(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+        if on_iteration is not None:
+            on_iteration()
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
