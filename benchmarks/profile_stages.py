@@ -62,7 +62,9 @@ def main() -> None:
 
     res = {}
     proj, res["project"] = timed(
-        lambda: stages.project(s.means, s.quats, s.scales, s.opacities, cam)
+        lambda: stages.project(
+            s.means, s.quats, s.scales, s.opacities, cam, (s.colors, s.features, bg)
+        )
     )
     bins, res["bin (scan, sync, keys, sort, ranges)"] = timed(
         lambda: stages.bin_gaussians(proj, cam)

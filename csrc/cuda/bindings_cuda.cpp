@@ -50,16 +50,19 @@ void bind_cuda(py::module_& m) {
   m.def(
       "project_forward_cuda",
       [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
-         Ptr opacities, Ptr viewmat, Ptr K, int width, int height, float near_plane,
-         float far_plane, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr tiles_touched,
-         Ptr status) {
+         Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr viewmat,
+         Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
+         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr status) {
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
             isotropic, as<const float>(opacities)};
+        const cu::AppearanceInputs appearance{as<const float>(colors), as<const float>(features),
+                                              n_features, as<const float>(background)};
         const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
-        cu::project_forward(g, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
+        cu::project_forward(g, appearance,
+                            device_camera(viewmat, K, width, height, near_plane, far_plane), out,
                             as<int32_t>(status), as_stream(stream));
       },
       nogil);

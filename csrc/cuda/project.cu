@@ -13,8 +13,6 @@ __device__ Camera load_camera(const DeviceCamera& c) {
   return make_camera(c.viewmat, c.K, c.width, c.height, c.near_plane, c.far_plane);
 }
 
-// Bit 0: viewmat unusable (non-finite, last row not [0, 0, 0, 1]); bit 1: K
-// unusable (non-finite, not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0).
 __device__ int32_t camera_status(const DeviceCamera& c) {
   bool view_ok =
       c.viewmat[12] == 0.f && c.viewmat[13] == 0.f && c.viewmat[14] == 0.f && c.viewmat[15] == 1.f;
@@ -22,13 +20,40 @@ __device__ int32_t camera_status(const DeviceCamera& c) {
   bool k_ok = c.K[0] > 0.f && c.K[4] > 0.f && c.K[1] == 0.f && c.K[3] == 0.f && c.K[6] == 0.f &&
               c.K[7] == 0.f && c.K[8] == 1.f;
   for (int i = 0; i < 9; ++i) k_ok = k_ok && isfinite(c.K[i]);
-  return (view_ok ? 0 : 1) | (k_ok ? 0 : 2);
+  int32_t bad = view_ok ? 0 : kBadViewmat;
+  return k_ok ? bad : bad | kBadK;
 }
 
-__global__ void project_forward_kernel(GaussianInputs g, DeviceCamera dcam, ProjectOutputs out,
-                                       int32_t* status) {
+// Null (not given) counts as finite.
+__device__ bool all_finite(const float* v, int64_t count) {
+  if (v == nullptr) return true;
+  bool ok = true;
+  for (int64_t k = 0; k < count; ++k) ok = ok && isfinite(v[k]);
+  return ok;
+}
+
+// Gaussian i's appearance; thread 0 also checks the camera and the background.
+__device__ int32_t input_status(int64_t i, const GaussianInputs& g, const AppearanceInputs& a,
+                                const DeviceCamera& cam) {
+  int32_t bad = 0;
+  if (i == 0) {
+    bad |= camera_status(cam);
+    if (!all_finite(a.background, 3)) bad |= kBadBackground;
+  }
+  if (i < g.n) {
+    if (!all_finite(g.opacities + i, 1)) bad |= kBadOpacities;
+    if (a.colors && !all_finite(a.colors + 3 * i, 3)) bad |= kBadColors;
+    const int64_t c = a.n_features;
+    if (a.features && !all_finite(a.features + c * i, c)) bad |= kBadFeatures;
+  }
+  return bad;
+}
+
+__global__ void project_forward_kernel(GaussianInputs g, AppearanceInputs appearance,
+                                       DeviceCamera dcam, ProjectOutputs out, int32_t* status) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i == 0) status[0] = camera_status(dcam);
+  const int32_t bad = input_status(i, g, appearance, dcam);
+  if (bad) atomicOr(status, bad);  // rare: no contention in practice
   if (i >= g.n) return;
   project_one(g, load_camera(dcam), out, i);
 }
@@ -57,11 +82,13 @@ __global__ void project_backward_kernel(GaussianInputs g, DeviceCamera dcam, con
 
 }  // namespace
 
-void project_forward(const GaussianInputs& g, const DeviceCamera& cam, const ProjectOutputs& out,
-                     int32_t* status, cudaStream_t stream) {
-  // At least one block, so the camera status is written even for N = 0.
+void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
+                     const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
+                     cudaStream_t stream) {
+  cudaMemsetAsync(status, 0, sizeof(int32_t), stream);
+  // At least one block, so the camera is checked even for N = 0.
   const int blocks = g.n > 0 ? blocks_for(g.n, kThreads) : 1;
-  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, cam, out, status);
+  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, appearance, cam, out, status);
   check_launch("projection");
 }
 

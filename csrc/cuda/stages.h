@@ -12,8 +12,7 @@
 namespace gs3lam::cuda {
 
 // The camera is read on the device from viewmat [4, 4] and K [3, 3], so no
-// host copy (and no sync) is needed. `status` [1] receives 1 when the camera
-// is unusable (non-finite, bad last row, non-positive focal lengths).
+// host copy (and no sync) is needed.
 struct DeviceCamera {
   const float* viewmat;
   const float* K;
@@ -21,8 +20,28 @@ struct DeviceCamera {
   float near_plane, far_plane;
 };
 
-void project_forward(const GaussianInputs& g, const DeviceCamera& cam, const ProjectOutputs& out,
-                     int32_t* status, cudaStream_t stream);
+// What the projection checks besides the camera: the inputs of the blend,
+// which cannot be culled when they are not finite.
+struct AppearanceInputs {
+  const float* colors;      // [N, 3]
+  const float* features;    // [N, C]
+  int n_features;           // C
+  const float* background;  // [3]
+};
+
+// Bits of the projection's status word [1] (set, never cleared, by the kernel).
+enum InputStatus : int32_t {
+  kBadViewmat = 1,    // non-finite, or last row not [0, 0, 0, 1]
+  kBadK = 2,          // non-finite, or not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0
+  kBadOpacities = 4,  // any NaN or infinite entry
+  kBadColors = 8,
+  kBadFeatures = 16,
+  kBadBackground = 32,
+};
+
+void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
+                     const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
+                     cudaStream_t stream);
 
 // Inclusive prefix sum of tiles_touched into offsets [N]; offsets[N-1] is the
 // intersection count. temp: scratch of scan_temp_bytes(n) bytes.

@@ -29,7 +29,7 @@ class RasterizeGaussians(torch.autograd.Function):
         viewmat: torch.Tensor,
         cam: stages.Camera,
     ) -> tuple[torch.Tensor, ...]:
-        proj = stages.project(means, quats, scales, opacities, cam)
+        proj = stages.project(means, quats, scales, opacities, cam, (colors, features, background))
         bins = stages.bin_gaussians(proj, cam)
         blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
         ctx.cam = cam

@@ -33,9 +33,9 @@ class Projection:
     radii: torch.Tensor  # [N] int32, 0 = culled
     tiles_touched: torch.Tensor  # [N] int64, tiles the footprint touches (core/bin.h)
     opacities: torch.Tensor  # [N] the input opacities the footprints were cut with
-    # CUDA only: [1] int32 written by the projection kernel, bit 0 set when
-    # viewmat is unusable, bit 1 when K is; read with the intersection count.
-    camera_status: torch.Tensor | None = None
+    # CUDA only: [1] int32 of INPUT_STATUS_ERRORS bits, written by the projection
+    # kernel and read with the intersection count.
+    input_status: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,10 @@ def project(
     scales: torch.Tensor,
     opacities: torch.Tensor,
     cam: Camera,
+    checked: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> Projection:
+    """checked: (colors, features, background), whose finiteness the CUDA kernel
+    checks on the way (the CPU path checks it in Python, where a sync is free)."""
     n = means.shape[0]
     kw = {"device": means.device}
     out = Projection(
@@ -86,16 +89,22 @@ def project(
         radii=torch.empty(n, dtype=torch.int32, **kw),
         tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
         opacities=opacities,
-        camera_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
+        input_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
     )
+    if means.is_cuda:
+        colors, features, background = checked if checked is not None else (None, None, None)
+        n_features = 0 if features is None else features.shape[1]
+        appearance = (_ptr(colors), _ptr(features), n_features, _ptr(background))
+    else:
+        appearance = ()
     args = (
         n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1, _ptr(opacities),
-        _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
+        *appearance, _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
         _ptr(out.tiles_touched),
     )  # fmt: skip
     if means.is_cuda:
-        args = (*args, _ptr(out.camera_status))
+        args = (*args, _ptr(out.input_status))
     _launch("project_forward", means, *args)
     return out
 
@@ -122,16 +131,21 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
     return bins
 
 
-CAMERA_STATUS_ERRORS = {
+# Bits of the CUDA projection's status word (csrc/cuda/stages.h InputStatus).
+INPUT_STATUS_ERRORS = {
     1: "viewmat has non-finite entries or its last row is not [0, 0, 0, 1]",
     2: "K must be a finite pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
+    4: "opacities has non-finite (NaN or infinite) entries",
+    8: "colors has non-finite (NaN or infinite) entries",
+    16: "features has non-finite (NaN or infinite) entries",
+    32: "background has non-finite (NaN or infinite) entries",
 }
 
 
 def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     """Prefix sum, key emission, radix sort and tile ranges on the GPU.
 
-    The intersection count and the camera status come back in one transfer:
+    The intersection count and the input status come back in one transfer:
     the only host sync of a forward call.
     """
     c, dev = native(), proj.means2d.device
@@ -144,8 +158,8 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
         scan_temp.numel(),
     )  # fmt: skip
     total = offsets[-1:] if n > 0 else offsets.new_zeros(1)
-    n_isect, status = torch.cat([total, proj.camera_status.to(torch.int64)]).tolist()
-    for bit, message in CAMERA_STATUS_ERRORS.items():
+    n_isect, status = torch.cat([total, proj.input_status.to(torch.int64)]).tolist()
+    for bit, message in INPUT_STATUS_ERRORS.items():
         if status & bit:
             raise ValueError(message)
     sort_temp_bytes = c.sort_temp_bytes_cuda(n_isect, cam.width, cam.height)

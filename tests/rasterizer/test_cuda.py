@@ -202,6 +202,29 @@ def test_bad_camera_is_reported_on_cuda():
         )  # fmt: skip
 
 
+@pytest.mark.parametrize("name", ["opacities", "colors", "features", "background"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_appearance_is_reported_on_cuda(name, value):
+    """Checked in the projection kernel, reported with the intersection count."""
+    scene = random_scene(50, seed=0, isotropic=True)
+    leaves = {k: v.cuda() for k, v in scene.leaves(torch.float32).items()}
+    leaves[name] = leaves[name].clone()
+    leaves[name].view(-1)[7] = value
+    with pytest.raises(ValueError, match=name):
+        gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], leaves["viewmat"], scene.K.cuda(), scene.width, scene.height,
+            features=leaves["features"], background=leaves["background"],
+        )  # fmt: skip
+    # The status word is reset per call: good inputs render again.
+    leaves[name] = getattr(scene, name).cuda()
+    gs3lam.rasterize(
+        leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+        leaves["colors"], leaves["viewmat"], scene.K.cuda(), scene.width, scene.height,
+        features=leaves["features"], background=leaves["background"],
+    )  # fmt: skip
+
+
 def test_memory_stays_flat_over_10000_calls():
     scene = random_scene(500, seed=6, isotropic=False)
     leaves = {k: v.cuda().requires_grad_() for k, v in scene.leaves(torch.float32).items()}
