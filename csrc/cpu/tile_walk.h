@@ -10,6 +10,7 @@
 #include <immintrin.h>
 #endif
 
+#include "../core/bin.h"
 #include "../core/blend.h"
 #include "../core/camera.h"
 #include "stages.h"
@@ -46,25 +47,25 @@ inline TileBox tile_box(const Camera& cam, int64_t tile) {
   return b;
 }
 
-// Pixels of the tile that may lie inside the 3-sigma ellipse, as local
-// half-open ranges [lx0, lx1) x [ly0, ly1); empty when lx0 >= lx1. The ellipse
-// spans 3 sqrt(cov_xx) by 3 sqrt(cov_yy) around the mean (cov = conic^-1),
-// often much less than the radius of its major axis; a relative margin covers
-// float rounding, and the exact per-pixel test still decides.
+// Pixels of the tile that may lie inside the Gaussian's footprint (the
+// ellipse of core/bin.h: 3 sigma, or less where alpha would fall below 1/255),
+// as local half-open ranges [lx0, lx1) x [ly0, ly1); empty when lx0 >= lx1.
+// The ellipse's half extents are sqrt(limit cov_xx) and sqrt(limit cov_yy)
+// (cov = conic^-1), often much less than the radius of its major axis; the
+// exact per-pixel test still decides.
 struct LocalRange {
   int lx0, lx1, ly0, ly1;
 };
 
-inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius, Sym2 conic) {
+inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius, Sym2 conic,
+                                 float opacity) {
   const float det = conic.a * conic.c - conic.b * conic.b;
+  const float limit = footprint_limit(opacity);
   const float r = static_cast<float>(radius);
-  float ex = r, ey = r;
-  if (det > 0.0f) {
-    const float margin = 1.0f + 1e-3f;
-    ex = std::min(r, kSigmaExtent * std::sqrt(conic.c / det) * margin + 1e-3f);
-    ey = std::min(r, kSigmaExtent * std::sqrt(conic.a / det) * margin + 1e-3f);
-  }
-  LocalRange l;
+  LocalRange l{0, 0, 0, 0};
+  if (!(limit >= 0.0f)) return l;  // contributes nowhere
+  const float ex = footprint_half_extent(limit, conic.c / det, r);
+  const float ey = footprint_half_extent(limit, conic.a / det, r);
   l.lx0 = static_cast<int>(std::max(std::ceil(u - ex) - b.x0, 0.0f));
   l.lx1 = static_cast<int>(std::min(std::floor(u + ex) - b.x0 + 1.0f, static_cast<float>(b.w)));
   l.ly0 = static_cast<int>(std::max(std::ceil(v - ey) - b.y0, 0.0f));
@@ -132,7 +133,7 @@ inline TileGaussian load_tile_gaussian(const BlendInputs& in, const TileBox& b, 
   t.v = in.means2d[2 * g + 1];
   t.conic = {in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]};
   t.opacity = in.opacities[g];
-  t.range = gaussian_range(b, t.u, t.v, in.radii[g], t.conic);
+  t.range = gaussian_range(b, t.u, t.v, in.radii[g], t.conic, t.opacity);
   t.span = column_mask(t.range);
   return t;
 }
