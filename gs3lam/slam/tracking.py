@@ -106,7 +106,8 @@ def track_frame(
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
     opt = torch.optim.Adam(
-        [{"params": [quat], "lr": s.lr_rotation}, {"params": [trans], "lr": s.lr_translation}]
+        [{"params": [quat], "lr": s.lr_rotation}, {"params": [trans], "lr": s.lr_translation}],
+        fused=quat.is_cuda,
     )
     if decoder is not None:
         decoder.requires_grad_(False)
