@@ -63,9 +63,20 @@ def rasterize(
         means, quats, scales, opacities, colors, features, background and viewmat
         (the camera pose). K, width and height are not differentiated.
 
+    Bad values (see ``gs3lam/rasterizer/validation.py``; fuzzed by tests/rasterizer/fuzz.py):
+        - NaN or infinite means, quats or scales, a zero quaternion, a centre at or
+          behind the camera (depth < near) or beyond ``far``: that Gaussian is culled
+          (radius 0, no contribution, zero gradients); the rest renders normally.
+        - Negative scales are used squared (their sign is ignored); opacities above
+          1 saturate at alpha 0.99, those whose alpha falls below 1/255 (including
+          negative ones) are skipped.
+        - NaN or infinite opacities, colors, features or background: ValueError.
+
     Raises:
         ValueError: naming the argument, for a wrong shape, dtype, device, a
-            non-finite camera or an invalid size.
+            non-finite camera or appearance input, an invalid size or clip plane,
+            or (CPU) a call whose buffers exceed the memory available. On CUDA an
+            oversized call raises torch.OutOfMemoryError from torch's allocator.
     """
     x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
                      features, background, near, far)  # fmt: skip

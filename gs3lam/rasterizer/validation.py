@@ -2,12 +2,21 @@
 
 Every problem is a ValueError that names the argument, raised before any
 native code runs, so bad input can never crash the interpreter.
+
+Non-finite geometry (means, quats, scales) is not an error: the native projection
+culls such a Gaussian (radius 0, zero gradients), as it does one behind the camera,
+so a single diverged Gaussian does not stop a long optimisation. Non-finite
+appearance (opacities, colors, features, background) cannot be culled without
+changing the image, so it is a ValueError. On CPU, a call whose buffers would not
+fit in the memory available is a ValueError too, before anything is allocated
+(Linux may otherwise grant the memory and kill the process when it is touched).
 """
 
 from __future__ import annotations
 
 import math
 import operator
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -89,6 +98,78 @@ def check_camera(viewmat: torch.Tensor, K: torch.Tensor) -> None:
         raise ValueError("K must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
 
 
+def check_finite(named: dict[str, torch.Tensor]) -> None:
+    """ValueError naming the first tensor with a NaN or infinite entry (one host sync)."""
+    names = [k for k, v in named.items() if v.numel() > 0]
+    if not names:
+        return
+    flags = torch.stack([torch.isfinite(named[k].detach()).all() for k in names]).tolist()
+    for name, ok in zip(names, flags):
+        if not ok:
+            bad = int((~torch.isfinite(named[name].detach())).sum())
+            raise ValueError(f"{name} has {bad} non-finite (NaN or infinite) entries")
+
+
+# Bytes a call allocates besides its inputs (stages.py): per Gaussian for the projection,
+# binning and both backward passes, per pixel for the blended outputs and their gradients;
+# plus 4 per feature channel in each. Tile intersections come on top (known after projection).
+BYTES_PER_GAUSSIAN = 124
+BYTES_PER_PIXEL = 56
+# Below this estimate the check is skipped: reading the free memory costs a file read.
+MEMORY_CHECK_FROM_BYTES = 256 * 2**20
+
+
+def available_cpu_memory() -> int | None:
+    """Bytes the process may still allocate: MemAvailable, capped by RLIMIT_AS; None if unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except OSError:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            pass
+    try:
+        import resource
+
+        limit = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if limit != resource.RLIM_INFINITY:
+            with open("/proc/self/statm", encoding="ascii") as f:
+                used = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+            room = max(0, limit - used)
+            avail = room if avail is None else min(avail, room)
+    except (ImportError, OSError, ValueError):
+        pass
+    return avail
+
+
+def check_memory(n: int, channels: int, width: int, height: int, device: torch.device) -> None:
+    """ValueError when a CPU call's buffers cannot fit in the memory available.
+
+    CUDA needs no such check: its allocator never over-commits, so a call that does not
+    fit raises torch.OutOfMemoryError.
+    """
+    if device.type != "cpu":
+        return
+    need = n * (BYTES_PER_GAUSSIAN + 8 * channels) + width * height * (
+        BYTES_PER_PIXEL + 8 * channels
+    )
+    if need < MEMORY_CHECK_FROM_BYTES:
+        return
+    avail = available_cpu_memory()
+    if avail is not None and need > avail:
+        raise ValueError(
+            f"means has {n} Gaussians and the image is {width}x{height} with {channels} feature "
+            f"channels: rendering needs about {need / 2**30:.2f} GiB but only "
+            f"{avail / 2**30:.2f} GiB of memory is available; render fewer Gaussians, "
+            "fewer features or a smaller image"
+        )
+
+
 @dataclass(frozen=True)
 class RasterInputs:
     """The checked tensors of a rasterize() call (features [N, C] and background [3] filled in)."""
@@ -132,5 +213,8 @@ def check_inputs(
     K = check_tensor("K", K, (3, 3), **kw)
     width, height = check_image_size(width, height)
     near, far = check_clip_planes(near, far)
+    check_finite({"opacities": opacities, "colors": colors, "features": features,
+                  "background": background})  # fmt: skip
+    check_memory(n, features.shape[1], width, height, means.device)
     return RasterInputs(means, quats, scales, opacities, colors, features, background, viewmat, K,
                         width, height, near, far)  # fmt: skip
