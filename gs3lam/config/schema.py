@@ -301,8 +301,16 @@ class ModelConfig(_Section):
         "§3.3 (DSR): random features; range: DESIGN §4",
     )
 
+    max_gaussians: int = _field(
+        0,
+        "Cap on the map's size: expansion (and frame 0) add no Gaussians beyond it and say so "
+        "in the log; 0 = no cap.",
+        "ours (reliability)",
+    )
+
     def _validate(self) -> None:
         self._at_least("n_features", 0)
+        self._at_least("max_gaussians", 0)
         self._require("init_opacity_logit", math.isfinite(self.init_opacity_logit), "finite")
         self._positive("init_scale_factor")
         low, high = self.feature_init_range
@@ -382,6 +390,21 @@ class TrackingConfig(_Section):
         True, "Keep the pose of the step with the lowest loss instead of the last.", "DESIGN §4"
     )
 
+    lost_loss_ratio: float = _field(
+        3.0,
+        "The track is lost when a frame's best tracking loss exceeds this factor times the "
+        "median of the last lost_history good frames'; it is then tracked again from the last "
+        "good pose, and if still lost the frame is not mapped (after lost_history lost frames "
+        "in a row it is mapped anyway). 0 = never lost.",
+        "ours (reliability)",
+    )
+    lost_history: int = _field(
+        5,
+        "Good frames whose tracking losses give the reference of lost_loss_ratio; also the "
+        "number of lost frames in a row after which frames are mapped again.",
+        "ours (reliability)",
+    )
+
     def _validate(self) -> None:
         self._at_least("iterations", 0)
         for f in dataclasses.fields(self):
@@ -389,6 +412,9 @@ class TrackingConfig(_Section):
                 self._at_least(f.name, 0)
         self._unit("tau_obs")
         self._positive("depth_outlier_factor")
+        ratio = self.lost_loss_ratio
+        self._require("lost_loss_ratio", ratio == 0 or ratio > 1, "0 (off) or > 1")
+        self._at_least("lost_history", 1)
 
 
 @dataclass(frozen=True)

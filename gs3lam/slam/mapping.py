@@ -4,6 +4,8 @@ mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
 
 from __future__ import annotations
 
+import logging
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,6 +25,8 @@ from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cro
 from gs3lam.slam.pose import invert_rigid
 from gs3lam.slam.render import SemanticDecoder, render_field
 
+logger = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class ExpansionSettings:
@@ -31,6 +35,7 @@ class ExpansionSettings:
     tau_unobs: float
     depth_error_factor: float  # "geometry in front" when error > factor x median
     random_fraction: float  # share of valid pixels expanded without M_unobs
+    max_gaussians: int = 0  # the map never grows beyond this many Gaussians (0 = no cap)
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,11 @@ class MappingResult:
     last_loss: float
     pruned: int
     seconds_per_iteration: float
+    # Steps with a non-finite loss or gradient, not taken (nothing applied to the map).
+    skipped_steps: int = 0
+    # True when the map had non-finite values after the frame and was restored as it was
+    # before the frame's mapping.
+    rolled_back: bool = False
 
 
 def unobserved_mask(
@@ -104,6 +114,7 @@ def expand(
     else:  # the paper's ablation: expand a random sample of the frame's pixels
         draw = torch.rand(frame.depth.shape, generator=generator).to(frame.depth.device)
         mask = (frame.depth > 0) & (draw < s.random_fraction)
+    mask = cap_mask(mask, field.num_gaussians, s.max_gaussians, frame.index)
     if not mask.any():
         return 0
     new = gaussians_from_pixels(
@@ -112,6 +123,29 @@ def expand(
     )  # fmt: skip
     field.append(new)
     return int(mask.sum())
+
+
+def cap_mask(mask: torch.Tensor, current: int, cap: int, frame_index: int) -> torch.Tensor:
+    """mask with at most cap - current True pixels, evenly spread over the image's True pixels.
+
+    Logs a warning when the cap cuts the mask. No random draw: the run's generators advance
+    the same way whether or not the cap is hit.
+    """
+    wanted = int(mask.sum())
+    if cap <= 0 or current + wanted <= cap:
+        return mask
+    room = max(0, cap - current)
+    logger.warning(
+        "frame %d: the map holds %d Gaussians and model.max_gaussians is %d: %d of the %d new "
+        "Gaussians are added; raise model.max_gaussians (memory allowing) to map all of it",
+        frame_index, current, cap, room, wanted,
+    )  # fmt: skip
+    flat = torch.nonzero(mask.reshape(-1)).squeeze(1)
+    keep = torch.zeros_like(mask.reshape(-1))
+    if room > 0:
+        pick = torch.linspace(0, wanted - 1, room, device=flat.device).round().long()
+        keep[flat[pick]] = True
+    return keep.reshape(mask.shape)
 
 
 def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) -> int:
@@ -177,7 +211,9 @@ def map_frame(
         window = covisible_keyframes(
             current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
         )
-    pruned, first, last = 0, float("nan"), float("nan")
+    pruned, first, last, skipped = 0, float("nan"), float("nan"), 0
+    # Restored if, despite the per-step checks, the map ends the frame non-finite.
+    snapshot = _snapshot(field, decoder)
     start = time.perf_counter()
     for it in range(iterations):
         if it in s.prune_at:
@@ -189,12 +225,46 @@ def map_frame(
         frame, c2w = (current, current_c2w) if choice < 0 else (
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
         loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
         value = float(loss.detach())
         first = value if it == 0 else first
         last = value
+        optimizer.zero_grad(set_to_none=True)
+        if not math.isfinite(value):  # the step is not taken: nothing reaches the map
+            skipped += 1
+            continue
+        loss.backward()
+        if not _gradients_finite(optimizer):
+            skipped += 1
+            continue
+        optimizer.step()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
+    rolled_back = not _map_finite(field, decoder)
+    if rolled_back:
+        _restore(field, decoder, snapshot)
     elapsed = time.perf_counter() - start
-    return MappingResult(first, last, pruned, elapsed / max(1, iterations))
+    return MappingResult(first, last, pruned, elapsed / max(1, iterations), skipped, rolled_back)
+
+
+def _gradients_finite(optimizer: torch.optim.Optimizer) -> bool:
+    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
+    return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+
+
+def _map_finite(field: SGField, decoder: SemanticDecoder | None) -> bool:
+    tensors = list(field.params.values())
+    if decoder is not None:
+        tensors += list(decoder.parameters())
+    return bool(torch.stack([torch.isfinite(t.detach()).all() for t in tensors]).all())
+
+
+def _snapshot(field: SGField, decoder: SemanticDecoder | None) -> tuple[dict, dict | None]:
+    params = {k: v.detach().clone() for k, v in field.params.items()}
+    dec = None if decoder is None else {k: v.clone() for k, v in decoder.state_dict().items()}
+    return params, dec
+
+
+def _restore(field: SGField, decoder: SemanticDecoder | None, snapshot) -> None:
+    params, dec = snapshot
+    field.params = {k: v.requires_grad_(True) for k, v in params.items()}
+    if decoder is not None and dec is not None:
+        decoder.load_state_dict(dec)

@@ -33,6 +33,7 @@ def expansion_settings(cfg: Config) -> ExpansionSettings:
         tau_unobs=e.tau_unobs,
         depth_error_factor=e.depth_error_factor,
         random_fraction=e.random_fraction,
+        max_gaussians=cfg.model.max_gaussians,
     )
 
 

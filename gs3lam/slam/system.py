@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import random
 import time
 from collections.abc import Callable
@@ -18,7 +19,7 @@ from gs3lam.datasets.base import RGBDSequence
 from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe
-from gs3lam.slam.mapping import MappingResult, expand, map_frame
+from gs3lam.slam.mapping import MappingResult, cap_mask, expand, map_frame
 from gs3lam.slam.pose import predict_constant_velocity
 from gs3lam.slam.render import SemanticDecoder
 from gs3lam.slam.settings import (
@@ -27,7 +28,7 @@ from gs3lam.slam.settings import (
     mapping_settings,
     tracking_settings,
 )
-from gs3lam.slam.tracking import track_frame
+from gs3lam.slam.tracking import TrackingResult, track_frame
 
 logger = logging.getLogger(__name__)
 
@@ -43,6 +44,9 @@ class FrameLog:
     tracking_ms_per_iteration: float
     mapping_ms_per_iteration: float
     seconds: float
+    skipped_steps: int = 0  # tracking and mapping steps not taken (non-finite loss or gradient)
+    lost: bool = False  # tracking lost even after re-initialising: the frame was not mapped
+    rolled_back: bool = False  # the frame's mapping made the map non-finite and was undone
 
 
 @dataclass
@@ -60,6 +64,7 @@ class SlamState:
     )  # frame indices of the keyframes
     logs: list[FrameLog] = dataclasses.field(default_factory=list)
     scene_radius: float = 1.0
+    lost_frames: list[int] = dataclasses.field(default_factory=list)  # still lost: not mapped
     generator: torch.Generator = dataclasses.field(default_factory=torch.Generator)
 
 
@@ -124,6 +129,7 @@ class Slam:
         valid = frame.depth > 0
         if not valid.any():
             raise ValueError(f"frame {frame.index} has no valid depth: cannot initialise the map")
+        valid = cap_mask(valid, 0, cfg.model.max_gaussians, frame.index)
         s.scene_radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
         params = gaussians_from_pixels(
             frame.rgb, frame.depth, valid, frame.K, c2w.to(torch.float32).to(self.device),
@@ -146,22 +152,31 @@ class Slam:
         i = s.next_frame
         start = time.perf_counter()
         frame = self.frame(i)
-        track_loss, track_ms, added = float("nan"), 0.0, 0
+        track_loss, track_ms, added, skipped, lost = float("nan"), 0.0, 0, 0, False
         if i == 0:
             mapped, added = self._initialise(frame)
         else:
-            prev2 = s.poses[i - 2] if i >= 2 and cfg.tracking.constant_velocity else None
-            guess = predict_constant_velocity(s.poses[i - 1], prev2)
-            tracked = track_frame(s.field, s.decoder, frame, guess, self.track,
-                                  self.sequence.ignore_index)  # fmt: skip
+            tracked, skipped, lost = self._track(frame)
             s.poses.append(tracked.c2w)
             track_loss, track_ms = tracked.best_loss, 1e3 * tracked.seconds_per_iteration
-            added = expand(s.field, frame, tracked.c2w, self.expansion, s.generator, self.init)
-            mapped = map_frame(
-                s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
-                cfg.mapping.iterations, s.scene_radius, s.generator, self.sequence.ignore_index,
-            )  # fmt: skip
-        if i % cfg.mapping.keyframe_every == 0:
+            if lost:  # a wrong pose would write wrong geometry into the map: leave it alone
+                mapped = MappingResult(float("nan"), float("nan"), 0, 0.0)
+            else:
+                added = expand(s.field, frame, tracked.c2w, self.expansion, s.generator,
+                               self.init)  # fmt: skip
+                mapped = map_frame(
+                    s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
+                    cfg.mapping.iterations, s.scene_radius, s.generator,
+                    self.sequence.ignore_index,
+                )  # fmt: skip
+        skipped += mapped.skipped_steps
+        if skipped:
+            logger.warning("frame %d: %d optimisation steps had a non-finite loss or gradient "
+                           "and were not taken", i, skipped)  # fmt: skip
+        if mapped.rolled_back:
+            logger.warning("frame %d: mapping left non-finite values in the map; the map was "
+                           "restored to its state before this frame's mapping", i)  # fmt: skip
+        if i % cfg.mapping.keyframe_every == 0 and not lost:
             s.keyframe_ids.append(i)
         log = FrameLog(
             index=i,
@@ -173,10 +188,65 @@ class Slam:
             tracking_ms_per_iteration=track_ms,
             mapping_ms_per_iteration=1e3 * mapped.seconds_per_iteration,
             seconds=time.perf_counter() - start,
+            skipped_steps=skipped,
+            lost=lost,
+            rolled_back=mapped.rolled_back,
         )
         s.logs.append(log)
         s.next_frame = i + 1
         return log
+
+    def _reference_loss(self) -> float | None:
+        """Median best tracking loss of the last good frames, or None with fewer than two."""
+        s, n = self.state, self.cfg.tracking.lost_history
+        good = [log.tracking_loss for log in s.logs
+                if log.index > 0 and not log.lost and math.isfinite(log.tracking_loss)]  # fmt: skip
+        good = good[-n:]
+        return float(np.median(good)) if len(good) >= min(2, n) else None
+
+    def _is_lost(self, loss: float, reference: float | None) -> bool:
+        ratio = self.cfg.tracking.lost_loss_ratio
+        if ratio <= 0 or reference is None:
+            return False
+        return not loss <= ratio * reference  # a NaN or infinite loss is lost too
+
+    def _track(self, frame: FrameTensors) -> tuple[TrackingResult, int, bool]:
+        """Tracks frame; a lost track is tracked again from the last good pose.
+
+        Returns (the result with the lower loss, steps skipped, whether still lost).
+        """
+        s, cfg, i = self.state, self.cfg, frame.index
+        prev2 = s.poses[i - 2] if i >= 2 and cfg.tracking.constant_velocity else None
+        guess = predict_constant_velocity(s.poses[i - 1], prev2)
+        ignore = self.sequence.ignore_index
+        tracked = track_frame(s.field, s.decoder, frame, guess, self.track, ignore)
+        skipped = tracked.skipped_steps
+        reference = self._reference_loss()
+        if not self._is_lost(tracked.best_loss, reference):
+            return tracked, skipped, False
+        good = max(j for j in range(i) if j not in s.lost_frames)
+        logger.warning("frame %d: track lost (tracking loss %.4g, %.1fx the recent median %.4g); "
+                       "tracking again from the pose of frame %d", i, tracked.best_loss,
+                       tracked.best_loss / reference, reference, good)  # fmt: skip
+        retry = track_frame(s.field, s.decoder, frame, s.poses[good], self.track, ignore)
+        skipped += retry.skipped_steps
+        best = retry if retry.best_loss < tracked.best_loss else tracked
+        lost = self._is_lost(best.best_loss, reference)
+        streak = next((k for k in range(i) if i - 1 - k not in s.lost_frames), i)
+        if lost and streak >= cfg.tracking.lost_history:
+            # So many frames in a row: the scene has changed rather than the track failed.
+            # Map again (with the best pose found) so that the map cannot freeze.
+            logger.warning("frame %d: still lost (loss %.4g) after %d lost frames in a row; "
+                           "mapping it anyway with the pose of lowest loss", i, best.best_loss,
+                           streak)  # fmt: skip
+            lost = False
+        elif lost:
+            s.lost_frames.append(i)
+            logger.warning("frame %d: still lost (loss %.4g); keeping the pose of lowest loss and "
+                           "not mapping this frame", i, best.best_loss)  # fmt: skip
+        else:
+            logger.info("frame %d: track recovered (loss %.4g)", i, best.best_loss)
+        return best, skipped, lost
 
     def done(self) -> bool:
         return self.state.next_frame >= len(self.sequence)
@@ -201,6 +271,7 @@ class Slam:
             "keyframe_ids": list(s.keyframe_ids),
             "logs": [asdict(log) for log in s.logs],
             "scene_radius": s.scene_radius,
+            "lost_frames": list(s.lost_frames),
             "generator": s.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
         }
@@ -218,6 +289,7 @@ class Slam:
         s.keyframe_ids = list(d["keyframe_ids"])
         s.logs = [FrameLog(**log) for log in d["logs"]]
         s.scene_radius = float(d["scene_radius"])
+        s.lost_frames = [int(j) for j in d.get("lost_frames", [])]
         s.generator.set_state(d["generator"])
         torch.set_rng_state(d["torch_rng"])
         self._keyframe_cache.clear()

@@ -3,6 +3,7 @@ is optimised against the frozen SG-Field through the rasterizer's pose gradient.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -36,6 +37,8 @@ class TrackingResult:
     best_loss: float
     first_loss: float
     seconds_per_iteration: float
+    # Steps with a non-finite loss, gradient or update, not taken (the pose rolled back).
+    skipped_steps: int = 0
 
 
 def observed_mask(
@@ -99,7 +102,7 @@ def track_frame(
     )
     if decoder is not None:
         decoder.requires_grad_(False)
-    best_loss, first_loss = float("inf"), float("nan")
+    best_loss, first_loss, skipped = float("inf"), float("nan"), 0
     best = (quat.detach().clone(), trans.detach().clone())
     start = time.perf_counter()
     try:
@@ -109,12 +112,24 @@ def track_frame(
             value = float(loss.detach())
             if it == 0:
                 first_loss = value
+            if not math.isfinite(value):  # nothing to learn from: the step is not taken
+                skipped += 1
+                continue
             if value < best_loss or not s.keep_best_pose:  # else the last evaluated iterate
                 best = (quat.detach().clone(), trans.detach().clone())
             best_loss = min(best_loss, value)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            opt.step()
+            before = (quat.detach().clone(), trans.detach().clone())
+            ok = _all_finite(quat.grad, trans.grad)
+            if ok:
+                opt.step()
+                ok = _all_finite(quat, trans)
+            if not ok:  # a non-finite gradient or update: roll the step back
+                skipped += 1
+                with torch.no_grad():
+                    quat.copy_(before[0])
+                    trans.copy_(before[1])
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
@@ -125,4 +140,12 @@ def track_frame(
         best_loss=best_loss,
         first_loss=first_loss,
         seconds_per_iteration=elapsed / max(1, s.iterations),
+        skipped_steps=skipped,
     )
+
+
+def _all_finite(*tensors: torch.Tensor | None) -> bool:
+    """True when every given tensor exists and has only finite entries (one host sync)."""
+    if any(t is None for t in tensors):
+        return False
+    return bool(torch.stack([torch.isfinite(t).all() for t in tensors]).all())
