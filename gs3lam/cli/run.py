@@ -18,7 +18,7 @@ import torch
 from gs3lam.config import ConfigError, dump_config, load_config
 from gs3lam.datasets.factory import open_sequence
 from gs3lam.eval.run_eval import evaluate_run
-from gs3lam.io.checkpoint import load_checkpoint, save_checkpoint
+from gs3lam.io.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
 from gs3lam.io.run_outputs import write_map, write_metrics, write_trajectories
 from gs3lam.slam.system import Slam, resolve_device, seed_everything
 
@@ -63,6 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"gs3lam-run: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. the disk filled up during the run
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"gs3lam-run: error: {where}{exc.strerror or exc}; the last checkpoint is intact: "
+              "once this is fixed, continue with gs3lam-run --resume <output folder>",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
     sequence = open_sequence(cfg.data)
     slam = Slam(cfg, sequence, device)
     ckpt_dir = run_dir / "checkpoint"
-    if args.resume:
+    if args.resume and not has_checkpoint(ckpt_dir):  # killed before its first checkpoint
+        logger.info("no checkpoint in %s yet: starting %s from its first frame", ckpt_dir, run_dir)
+    elif args.resume:
         slam.load_state_dict(load_checkpoint(ckpt_dir))
         logger.info("resuming %s at frame %d of %d", run_dir, slam.state.next_frame, len(sequence))
     logger.info("gs3lam: %d frames %dx%d on %s -> %s", len(sequence), sequence.width,

@@ -374,7 +374,8 @@ def config_to_yaml(config: Config) -> str:
 
 def dump_config(config: Config, path: str | Path) -> Path:
     """Write the resolved config to ``path`` (folders created); ``load_config`` reads it back."""
+    from gs3lam.io.atomic import atomic_write_text  # a killed run never leaves half a file
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(config_to_yaml(config), encoding="utf-8")
+    atomic_write_text(path, config_to_yaml(config))
     return path

@@ -15,7 +15,12 @@ from typing import BinaryIO
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
+def atomic_open(path: str | Path, backup: str | Path | None = None) -> Iterator[BinaryIO]:
+    """Opens a temporary file that replaces `path` once it is complete and on disk.
+
+    With `backup`, the file being replaced is first renamed to `backup` (same folder):
+    a kill between the two renames leaves the old file as `backup`, never nothing.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -25,8 +30,10 @@ def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
             yield f
             f.flush()
             os.fsync(f.fileno())
+        if backup is not None and path.exists():
+            os.replace(path, backup)
         os.replace(tmp, path)
-        with contextlib.suppress(OSError):  # make the rename itself durable
+        with contextlib.suppress(OSError):  # make the renames themselves durable
             dir_fd = os.open(path.parent, os.O_RDONLY)
             try:
                 os.fsync(dir_fd)
@@ -44,8 +51,8 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    with atomic_open(path) as f:
+def atomic_write_bytes(path: str | Path, data: bytes, backup: str | Path | None = None) -> None:
+    with atomic_open(path, backup) as f:
         f.write(data)
 
 
