@@ -38,7 +38,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--output", metavar="DIR", help="run.output_dir")
     p.add_argument("--seed", type=int, help="run.seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return p.parse_args(argv)
+    return p.parse_intermixed_args(argv)  # overrides may come before or after the options
 
 
 def check_output_dir(run_dir: Path) -> None:

@@ -15,10 +15,37 @@ from pathlib import Path
 import numpy as np
 
 from gs3lam.datasets.base import RGBDFrame, RGBDSequence
-from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_labels, read_rgb
+from gs3lam.datasets.images import (
+    check_rigid,
+    check_size,
+    read_depth,
+    read_labels,
+    read_numbers,
+    read_rgb,
+)
 
 DEFAULT_CAMERA = {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
                   "scale": 6553.5}  # fmt: skip
+
+
+def _read_camera(path: Path) -> dict:
+    """cam_params.json's "camera" entry: w, h, fx, fy, cx, cy (and scale), checked."""
+    try:
+        camera = json.loads(path.read_text(encoding="utf-8"))["camera"]
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    except (KeyError, TypeError):
+        raise ValueError(f'{path}: needs a "camera" object with w, h, fx, fy, cx, cy') from None
+    if not isinstance(camera, dict):
+        raise ValueError(f'{path}: "camera" must be an object with w, h, fx, fy, cx, cy')
+    for key in ("w", "h", "fx", "fy", "cx", "cy", "scale"):
+        if key in camera:
+            v = camera[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ValueError(f"{path}: camera.{key} must be a number, got {v!r}")
+            if key != "cx" and key != "cy" and v <= 0:
+                raise ValueError(f"{path}: camera.{key} must be > 0, got {v!r}")
+    return camera
 
 
 class ReplicaSequence(RGBDSequence):
@@ -33,19 +60,21 @@ class ReplicaSequence(RGBDSequence):
         if len(self.colors) != len(self.depths):
             raise ValueError(f"{self.root / 'results'}: {len(self.colors)} colour images but "
                              f"{len(self.depths)} depth images")  # fmt: skip
+        for c, d in zip(self.colors, self.depths):  # sorted pairs must be the same frame
+            if c.stem.replace("frame", "") != d.stem.replace("depth", ""):
+                raise ValueError(f"{c}: no matching depth image (depth{c.stem[5:]}.png); "
+                                 f"found {d.name} instead")  # fmt: skip
         cam = dict(DEFAULT_CAMERA)
         for candidate in (self.root / "cam_params.json", self.root.parent / "cam_params.json"):
             if candidate.is_file():
-                cam.update(json.loads(candidate.read_text())["camera"])
+                cam.update(_read_camera(candidate))
                 break
         self.camera = cam
         self.scale = float(depth_scale or cam["scale"])
         traj = self.root / "traj.txt"
         self.poses = None
         if traj.is_file():
-            rows = np.loadtxt(traj, ndmin=2)
-            if rows.shape[1] != 16:
-                raise ValueError(f"{traj}: each line must hold 16 numbers (a 4x4 matrix)")
+            rows = read_numbers(traj, 16)
             if len(rows) < len(self.colors):
                 raise ValueError(f"{traj}: {len(rows)} poses for {len(self.colors)} frames")
             self.poses = rows[: len(self.colors)].reshape(-1, 4, 4)
@@ -66,7 +95,11 @@ class ReplicaSequence(RGBDSequence):
                 colours = [c.get("colour", [0, 0, 0]) for c in classes]
                 return [c["name"] for c in classes], np.asarray(colours, np.uint8)
         # No class file: ids up to the largest one found in the label images.
-        top = max(int(read_labels(p).max()) for p in self.label_dir.glob("semantic_class_*.png"))
+        paths = sorted(self.label_dir.glob("semantic_class_*.png"))
+        if not paths:
+            raise ValueError(f"{self.label_dir}: no semantic_class_*.png label images (remove "
+                             "the empty folder to run without labels)")  # fmt: skip
+        top = max(int(read_labels(p).max()) for p in paths)
         return [f"class_{k}" for k in range(top + 1)], None
 
     @property

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from gs3lam.datasets.base import RGBDFrame, RGBDSequence
-from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_rgb
+from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_matrix, read_rgb
 
 DEFAULT_K = np.array([[585.0, 0, 320.0], [0, 585.0, 240.0], [0, 0, 1]])
 
@@ -24,7 +24,9 @@ class SevenScenesSequence(RGBDSequence):
             raise ValueError(f"{self.root}: no frame-*.color.* images")
         self.scale = float(depth_scale or 1000.0)
         intr = self.root / "camera-intrinsics.txt"
-        self._K = np.loadtxt(intr).reshape(3, 3) if intr.is_file() else DEFAULT_K.copy()
+        self._K = read_matrix(intr, (3, 3)) if intr.is_file() else DEFAULT_K.copy()
+        if not (np.isfinite(self._K).all() and self._K[0, 0] > 0 and self._K[1, 1] > 0):
+            raise ValueError(f"{intr}: intrinsics must be finite with positive focal lengths")
         first = read_rgb(self.colors[0])
         self._height, self._width = first.shape[:2]
 
@@ -56,6 +58,6 @@ class SevenScenesSequence(RGBDSequence):
         pose_path = self._path(i, ".pose.txt")
         pose = None
         if pose_path.is_file():
-            pose = np.loadtxt(pose_path).reshape(4, 4)
+            pose = read_matrix(pose_path, (4, 4))
             check_rigid(pose_path, pose)
         return RGBDFrame(i, rgb, depth, pose)

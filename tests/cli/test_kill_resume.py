@@ -1,11 +1,11 @@
 """Crash safety with real process kills: gs3lam-run is SIGKILLed at random moments (while
-starting, tracking, mapping, checkpointing or writing its results), resumed with --resume
-each time, and the finished run must equal an uninterrupted one byte for byte (CPU, one
-thread).
+starting, tracking, mapping, checkpointing or writing its results), resumed with --resume,
+and the finished run must equal an uninterrupted one byte for byte (CPU, one thread).
 
-GS3LAM_KILL_POINTS sets how many kills (default 4); the delays are seeded (GS3LAM_KILL_SEED).
-One kill in four falls in the start-up (imports, opening the data), the others at a random
-moment of the frames and result writing, timed from the run's "gs3lam: N frames" log line.
+GS3LAM_KILL_POINTS sets how many kills (default 4: two fresh runs, each killed, its resume
+killed again, then resumed to the end); the delays are seeded (GS3LAM_KILL_SEED): uniform
+over the working time of an uninterrupted run, counted from the run's "gs3lam: N frames"
+log line, or (3 in 10 of the second kills) uniform over its start-up.
 """
 
 from __future__ import annotations
@@ -78,32 +78,47 @@ def straight(tmp_path_factory) -> tuple[Path, float, float]:
     return out, startup, time.perf_counter() - t0 - startup
 
 
+def progress_of(out: Path) -> tuple:
+    done = (out / "traj_est.tum").exists()
+    return progress(out), "results written" if done else "no results yet"
+
+
 def test_kill_9_at_random_points_then_resume_gives_the_same_run(straight, tmp_path):
+    """Each experiment starts a fresh run, SIGKILLs it at a random moment of a run's
+    duration, SIGKILLs the resumed run at another, then resumes to the end and compares."""
     ref, startup, work = straight
-    out, log = tmp_path / "run", tmp_path / "log.txt"
     rng = random.Random(SEED)
-    events, started = [], 0
-    for k in range(KILL_POINTS):
+    events = []
+    for e in range(max(1, (KILL_POINTS + 1) // 2)):
+        out, log = tmp_path / f"run{e}", tmp_path / f"log{e}.txt"
+        started = 0
+        for k in range(2 if 2 * e + 1 < KILL_POINTS else 1):
+            before = progress_of(out)
+            proc = start(out, log)
+            if k == 1 and rng.random() < 0.3:  # in the start-up: imports, opening the data
+                phase, delay = "start-up", rng.uniform(0.05, startup)
+            else:  # from the moment the work starts
+                started += 1
+                wait_started(proc, log, started)
+                phase, delay = "work", rng.uniform(0.0, work)
+            try:
+                rc = proc.wait(timeout=delay)  # finished before its kill: resume anyway
+                events.append(f"run {e} kill {k} {phase} +{delay:.2f}s: finished first (rc {rc})")
+                continue
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGKILL)
+                proc.wait(timeout=60)
+                events.append(f"run {e} kill {k} {phase} +{delay:.2f}s: killed, "
+                              f"{before} -> {progress_of(out)}")  # fmt: skip
+            if log.read_text(errors="replace").count(STARTED) > started:
+                started += 1  # a start-up kill that came after the start
         proc = start(out, log)
-        if k % 4 == 3:
-            phase, delay = "start-up", rng.uniform(0.05, startup)
-        else:
-            started += 1
-            phase, delay = "work", rng.uniform(0.0, 1.1 * work)
-            wait_started(proc, log, started)
-        try:
-            rc = proc.wait(timeout=delay)  # finished before its kill: fine, resume again
-            events.append(f"{phase} +{delay:.2f}s: finished first (rc {rc})")
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGKILL)
-            proc.wait(timeout=60)
-            events.append(f"{phase} +{delay:.2f}s: killed, then {progress(out)}")
-        if phase == "start-up" and log.read_text(errors="replace").count(STARTED) > started:
-            started += 1  # it got past its start-up before the kill
-    proc = start(out, log)
-    assert proc.wait(timeout=300) == 0, log.read_text()[-3000:]
+        assert proc.wait(timeout=300) == 0, log.read_text()[-3000:]
+        check_same_run(ref, out, events)
     print("\n".join(events))
 
+
+def check_same_run(ref: Path, out: Path, events: list[str]) -> None:
     for name in RESULTS:
         assert (ref / name).read_bytes() == (out / name).read_bytes(), (name, events)
     a, b = load_checkpoint(ref / "checkpoint"), load_checkpoint(out / "checkpoint")
