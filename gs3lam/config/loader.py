@@ -278,7 +278,13 @@ def _apply_override(tree: dict[str, Any], text: str, origins: dict[str, str]) ->
     for part in reversed(key.split(".")):
         nested = {part: nested}
     _check_keys(nested, Config, "", source)
-    tp = _schema_types()[key]
+    tp = _schema_types().get(key)
+    if tp is None:  # a key below a value, e.g. tracking.iterations.more
+        parts = key.split(".")
+        types = _schema_types()
+        leaf = next(k for k in (".".join(parts[:n]) for n in range(1, len(parts)))
+                    if k in types and not is_section_type(types[k]))  # fmt: skip
+        raise ConfigError(leaf, f"{source}: {leaf} is a value, not a section: write {leaf}=...")
     if _is_str_type(tp) and not isinstance(value, str) and not (value is None and tp is not str):
         # A path like 2024 or a name like 1e3 stays what the user typed.
         value = text.partition("=")[2].strip()
