@@ -15,6 +15,7 @@ from gs3lam._version import __version__
 # Subcommand -> module whose ``main(argv)`` runs it (imported only when used).
 TOOLS = {
     "run": "gs3lam.cli.run",
+    "doctor": "gs3lam.cli.doctor",
 }
 
 

@@ -83,13 +83,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = load_config(args.config, overrides)
         run_dir = Path(cfg.run.output_dir)
+    device = resolve_device(cfg.run.device)  # an unusable GPU is refused before any writing
     check_output_dir(run_dir)
     dump_config(cfg, run_dir / "config.yaml")
     logging.getLogger("gs3lam").setLevel(cfg.run.log_level.upper())
     seed_everything(cfg.run.seed)
     if cfg.run.deterministic:
         torch.use_deterministic_algorithms(True, warn_only=True)
-    device = resolve_device(cfg.run.device)
     sequence = open_sequence(cfg.data)
     slam = Slam(cfg, sequence, device)
     ckpt_dir = run_dir / "checkpoint"

@@ -16,6 +16,7 @@ import torch
 
 from gs3lam.config import Config
 from gs3lam.datasets.base import RGBDSequence
+from gs3lam.device import resolve_device  # noqa: F401 - re-exported (gs3lam-run uses it)
 from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe
@@ -66,15 +67,6 @@ class SlamState:
     scene_radius: float = 1.0
     lost_frames: list[int] = dataclasses.field(default_factory=list)  # still lost: not mapped
     generator: torch.Generator = dataclasses.field(default_factory=torch.Generator)
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"run.device is {name!r} but torch sees no CUDA device")
-    return device
 
 
 def seed_everything(seed: int) -> None:
