@@ -21,9 +21,16 @@ from pathlib import Path
 import pytest
 import torch
 
+import gs3lam
 from gs3lam.io.checkpoint import CHECKPOINT_NAME, PREVIOUS_NAME, load_checkpoint
 
-REPO = Path(__file__).resolve().parents[2]
+# The children import gs3lam from where this process found it (the installed package in CI,
+# the checkout in development), and run outside the checkout so that `-m` cannot pick up an
+# unbuilt source tree from the working directory.
+PKG_PARENT = Path(gs3lam.__file__).resolve().parents[1]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1",
+       "PYTHONPATH": os.pathsep.join(filter(None, [str(PKG_PARENT),
+                                                   os.environ.get("PYTHONPATH")]))}  # fmt: skip
 KILL_POINTS = int(os.environ.get("GS3LAM_KILL_POINTS", "4"))
 SEED = int(os.environ.get("GS3LAM_KILL_SEED", "7"))
 TINY = ["--device", "cpu", "--no-progress", "data.last_frame=9", "data.resize=[64,48]",
@@ -41,9 +48,8 @@ def command(out: Path) -> list[str]:
 
 
 def start(out: Path, log: Path) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     with open(log, "ab") as f:
-        return subprocess.Popen(command(out), cwd=REPO, env=env, stdout=f, stderr=f)
+        return subprocess.Popen(command(out), cwd=out.parent, env=ENV, stdout=f, stderr=f)
 
 
 def progress(out: Path) -> str:
@@ -143,9 +149,8 @@ for i in range(10**6):
 def test_a_checkpoint_killed_mid_write_leaves_a_whole_one(tmp_path, delay):
     """A child rewrites a 0.8 MB checkpoint in a loop and is SIGKILLed `delay` s after its
     start-up: the folder always yields a complete checkpoint, the newest or the one before."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)], env=env,
-                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)], env=ENV,
+                            cwd=tmp_path, stdout=subprocess.PIPE, text=True)  # fmt: skip
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(delay)
     proc.send_signal(signal.SIGKILL)

@@ -23,10 +23,15 @@ from pathlib import Path
 
 import pytest
 
+import gs3lam
+
 from . import fuzz
 
 FUZZ = Path(fuzz.__file__)
 REPO = FUZZ.parents[2]
+# The child imports gs3lam from where this process found it (installed in CI, the checkout
+# in development).
+PKG_PARENT = Path(gs3lam.__file__).resolve().parents[1]
 TIMEOUT_S = 180
 
 # Case -> the argument its ValueError must name.
@@ -63,10 +68,11 @@ CULLED = {
 
 def run_children(names: list[str]) -> dict[str, dict]:
     """Runs fuzz.py on `names` in one child; a crash or hang fails with the case that caused it."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    path = os.pathsep.join(filter(None, [str(PKG_PARENT), os.environ.get("PYTHONPATH")]))
+    env = {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
     try:
         proc = subprocess.run([sys.executable, str(FUZZ), *names], capture_output=True, text=True,
-                              timeout=TIMEOUT_S, env=env, cwd=REPO)  # fmt: skip
+                              timeout=TIMEOUT_S, env=env, cwd=FUZZ.parent)  # fmt: skip
         stdout, rc = proc.stdout, proc.returncode
     except subprocess.TimeoutExpired as exc:
         stdout, rc = exc.stdout or "", "timeout"
