@@ -109,6 +109,27 @@ def test_a_non_finite_tracking_step_is_not_taken(mapped, monkeypatch, fault):
     assert float((hit.c2w[:3, 3] - clean.c2w[:3, 3]).norm()) < 2e-3
 
 
+def test_a_non_finite_tracking_update_is_rolled_back(mapped, monkeypatch):
+    """The optimiser itself writes NaN into the translation at its 3rd step."""
+    clean = track(mapped)
+    calls = {"n": 0}
+
+    class PoisonedAdam(torch.optim.Adam):
+        def step(self, closure=None):
+            out = super().step(closure)
+            calls["n"] += 1
+            if calls["n"] == 3:
+                with torch.no_grad():
+                    self.param_groups[1]["params"][0][0] = NAN
+            return out
+
+    monkeypatch.setattr(torch.optim, "Adam", PoisonedAdam)
+    hit = track(mapped)
+    assert hit.skipped_steps == 1
+    assert bool(torch.isfinite(hit.c2w).all())
+    assert float((hit.c2w[:3, 3] - clean.c2w[:3, 3]).norm()) < 2e-3
+
+
 def test_a_tracking_loss_that_stays_non_finite_keeps_the_initial_pose(mapped, monkeypatch):
     monkeypatch.setattr(tracking, "tracking_loss", faulty(tracking.tracking_loss, nan_loss,
                                                           set(range(100))))  # fmt: skip
@@ -279,6 +300,18 @@ def test_lost_frames_in_a_row_are_mapped_again(monkeypatch, caplog):
     assert slam.state.lost_frames == [4, 5]  # then 2 in a row: frame 6 is mapped anyway
     assert "after 2 lost frames in a row; mapping it anyway" in caplog.text
     assert not slam.state.logs[6].lost
+
+
+def test_a_run_reports_the_steps_it_did_not_take(monkeypatch, caplog):
+    monkeypatch.setattr(mapping, "mapping_loss", faulty(mapping.mapping_loss, nan_loss, {2, 33}))
+    caplog.set_level(logging.WARNING, logger="gs3lam")
+    slam = Slam(demo_config(*OVERRIDES, "tracking.iterations=3"),
+                DemoScene(num_frames=3, width=64, height=48), CPU)  # fmt: skip
+    slam.run()
+    assert [log.skipped_steps for log in slam.state.logs] == [1, 1, 0]  # 30, then 8 a frame
+    assert "frame 0: 1 optimisation steps had a non-finite loss" in caplog.text
+    assert all(bool(torch.isfinite(v).all()) for v in slam.state.field.params.values())
+    assert all(bool(torch.isfinite(p).all()) for p in slam.state.poses)
 
 
 # --- the Gaussian cap -------------------------------------------------------------------------
