@@ -189,10 +189,13 @@ class Slam:
         return log
 
     def _reference_loss(self) -> float | None:
-        """Median best tracking loss of the last good frames, or None with fewer than two."""
+        """Median best tracking loss of the last good frames, or None with fewer than two.
+
+        Zero losses (nothing observed) are left out: any loss would be "lost" against them.
+        """
         s, n = self.state, self.cfg.tracking.lost_history
-        good = [log.tracking_loss for log in s.logs
-                if log.index > 0 and not log.lost and math.isfinite(log.tracking_loss)]  # fmt: skip
+        good = [log.tracking_loss for log in s.logs if log.index > 0 and not log.lost
+                and math.isfinite(log.tracking_loss) and log.tracking_loss > 0]  # fmt: skip
         good = good[-n:]
         return float(np.median(good)) if len(good) >= min(2, n) else None
 
