@@ -19,6 +19,7 @@ from gs3lam.slam.field import (
     gaussians_from_pixels,
     make_optimizer,
 )
+from gs3lam.slam.finite import all_finite
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
 from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cross_entropy, ssim
@@ -246,15 +247,15 @@ def map_frame(
 
 
 def _gradients_finite(optimizer: torch.optim.Optimizer) -> bool:
-    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
-    return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+    return all_finite(p.grad for g in optimizer.param_groups for p in g["params"]
+                      if p.grad is not None)  # fmt: skip
 
 
 def _map_finite(field: SGField, decoder: SemanticDecoder | None) -> bool:
     tensors = list(field.params.values())
     if decoder is not None:
         tensors += list(decoder.parameters())
-    return bool(torch.stack([torch.isfinite(t.detach()).all() for t in tensors]).all())
+    return all_finite(tensors)
 
 
 def _snapshot(field: SGField, decoder: SemanticDecoder | None) -> tuple[dict, dict | None]:

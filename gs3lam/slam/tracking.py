@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import torch
 
 from gs3lam.slam.field import SGField
+from gs3lam.slam.finite import all_finite
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.losses import semantic_cross_entropy
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
@@ -121,10 +122,11 @@ def track_frame(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             before = (quat.detach().clone(), trans.detach().clone())
-            ok = _all_finite(quat.grad, trans.grad)
+            ok = quat.grad is not None and trans.grad is not None
+            ok = ok and all_finite((quat.grad, trans.grad))
             if ok:
                 opt.step()
-                ok = _all_finite(quat, trans)
+                ok = all_finite((quat, trans))
             if not ok:  # a non-finite gradient or update: roll the step back
                 skipped += 1
                 with torch.no_grad():
@@ -142,10 +144,3 @@ def track_frame(
         seconds_per_iteration=elapsed / max(1, s.iterations),
         skipped_steps=skipped,
     )
-
-
-def _all_finite(*tensors: torch.Tensor | None) -> bool:
-    """True when every given tensor exists and has only finite entries (one host sync)."""
-    if any(t is None for t in tensors):
-        return False
-    return bool(torch.stack([torch.isfinite(t).all() for t in tensors]).all())

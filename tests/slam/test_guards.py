@@ -352,3 +352,14 @@ def test_the_map_never_exceeds_max_gaussians(caplog):
 def test_guard_settings_are_validated(override, key):
     with pytest.raises(ConfigError, match=key):
         demo_config(override)
+
+
+@pytest.mark.parametrize("bad", [NAN, float("inf"), -float("inf")])
+def test_all_finite_finds_any_non_finite_entry(bad):
+    from gs3lam.slam.finite import all_finite
+
+    good = [torch.randn(50, 3), torch.zeros(0, 4), torch.tensor([1e38, -1e38])]
+    assert all_finite(good) and all_finite([])
+    broken = torch.randn(50, 3)
+    broken[17, 2] = bad
+    assert not all_finite([*good, broken])
