@@ -71,6 +71,8 @@ def rasterize(
           1 saturate at alpha 0.99, those whose alpha falls below 1/255 (including
           negative ones) are skipped.
         - NaN or infinite opacities, colors, features or background: ValueError.
+        - viewmat's rotation block is not checked for orthonormality: a scaled one
+          renders the correspondingly scaled scene (gs3lam's SLAM only passes rigid ones).
 
     Raises:
         ValueError: naming the argument, for a wrong shape, dtype, device, a

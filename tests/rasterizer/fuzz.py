@@ -221,6 +221,12 @@ def _build_cases() -> dict[str, Callable[[int], dict]]:
     cases["far inf"] = _clip(0.01, INF)
     cases["viewmat not rigid (scaled)"] = with_rows(viewmat=lambda m: m * 3.0)
     cases["viewmat bad last row"] = with_rows(viewmat=_set_rows(3, torch.tensor([0, 0, 1.0, 1])))
+    cases["viewmat with a scaled rotation"] = with_rows(
+        viewmat=_set_rows((slice(0, 3), slice(0, 3)), torch.eye(3) * 2.5)
+    )
+    cases["viewmat with a zero rotation"] = with_rows(
+        viewmat=_set_rows((slice(0, 3), slice(0, 3)), torch.zeros(3, 3))
+    )
     cases["K zero focal"] = with_rows(K=_set_rows((0, 0), 0.0))
     cases["200k gaussians"] = _many(200_000)
     cases["2000 gaussians covering the image"] = _all_covering
