@@ -17,9 +17,10 @@ import torch
 
 from gs3lam.config import ConfigError, dump_config, load_config
 from gs3lam.datasets.factory import open_sequence
-from gs3lam.eval.run_eval import evaluate_run
+from gs3lam.eval.report import write_evaluation, write_per_frame
+from gs3lam.eval.run_eval import log_columns
 from gs3lam.io.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
-from gs3lam.io.run_outputs import write_map, write_metrics, write_trajectories
+from gs3lam.io.run_outputs import write_map, write_trajectories
 from gs3lam.slam.system import Slam, resolve_device, seed_everything
 
 logger = logging.getLogger("gs3lam")
@@ -38,6 +39,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--output", metavar="DIR", help="run.output_dir")
     p.add_argument("--seed", type=int, help="run.seed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--skip-bad-frames",
+        action="store_true",
+        help="data.skip_bad_frames=true: skip unreadable frames with a warning",
+    )
     return p.parse_intermixed_args(argv)  # overrides may come before or after the options
 
 
@@ -77,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
                        ("run.seed", args.seed)):  # fmt: skip
         if value is not None:
             overrides.append(f"{key}={value}")
+    if args.skip_bad_frames:
+        overrides.append("data.skip_bad_frames=true")
     if args.resume:
         run_dir = Path(args.resume)
         cfg = load_config(run_dir / "config.yaml", overrides)
@@ -113,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         if every > 0 and slam.state.next_frame % every == 0:
             save_checkpoint(ckpt_dir, slam.state_dict())
         if bar is not None:
+            bar.total = len(sequence)  # skipped bad frames shorten the sequence
             bar.update(1)
             bar.set_postfix(track=f"{log.tracking_loss:.3g}", map=f"{log.mapping_loss:.3g}",
                             gaussians=log.gaussians, s_per_frame=f"{log.seconds:.2f}")  # fmt: skip
@@ -122,14 +131,11 @@ def run(args: argparse.Namespace) -> int:
     write_trajectories(slam, run_dir)
     write_map(slam, run_dir)
     if cfg.eval.enabled:
-        metrics = evaluate_run(slam, every=cfg.eval.every)
-        write_metrics(run_dir, metrics)
-        summary = {k: metrics[k] for k in ("ate_rmse_cm", "psnr_db", "depth_l1_cm",
-                   "miou_percent", "seconds_per_frame") if k in metrics}  # fmt: skip
-        logger.info("metrics: %s", {k: round(v, 3) for k, v in summary.items()})
-        if (run_dir / "traj_gt.tum").exists():
-            logger.info("check with evo: evo_ape tum %s %s -a", run_dir / "traj_gt.tum",
-                        run_dir / "traj_est.tum")  # fmt: skip
+        ev = write_evaluation(slam, run_dir, cfg.eval.every, plots=cfg.eval.plots)
+        if "ate_rmse_cm" not in ev.metrics:
+            logger.info("ATE not computed: %s", ev.metrics["descriptions"]["ate_rmse_cm"])
+    else:
+        write_per_frame(run_dir, log_columns(slam.state.logs), len(slam.state.poses))
     return 0
 
 

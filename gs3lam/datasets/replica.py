@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
 from gs3lam.datasets.images import (
     check_rigid,
     check_size,
@@ -58,8 +58,11 @@ class ReplicaSequence(RGBDSequence):
         if not self.colors:
             raise ValueError(f"{self.root / 'results'}: no frame*.jpg colour images")
         if len(self.colors) != len(self.depths):
+            numbers = {d.stem.replace("depth", "") for d in self.depths}
+            alone = [c for c in self.colors if c.stem.replace("frame", "") not in numbers]
+            hint = f" ({alone[0]} has no depth image)" if alone else ""
             raise ValueError(f"{self.root / 'results'}: {len(self.colors)} colour images but "
-                             f"{len(self.depths)} depth images")  # fmt: skip
+                             f"{len(self.depths)} depth images{hint}")  # fmt: skip
         for c, d in zip(self.colors, self.depths):  # sorted pairs must be the same frame
             if c.stem.replace("frame", "") != d.stem.replace("depth", ""):
                 raise ValueError(f"{c}: no matching depth image (depth{c.stem[5:]}.png); "
@@ -78,11 +81,31 @@ class ReplicaSequence(RGBDSequence):
             if len(rows) < len(self.colors):
                 raise ValueError(f"{traj}: {len(rows)} poses for {len(self.colors)} frames")
             self.poses = rows[: len(self.colors)].reshape(-1, 4, 4)
-            for i, T in enumerate(self.poses):
-                check_rigid(Path(f"{traj} line {i + 1}"), T)
+        self._bad: dict[int, str] = {}
+        for i in range(len(self.colors)):
+            try:
+                if self.poses is not None:
+                    check_rigid(Path(f"{traj} line {i + 1}"), self.poses[i])
+            except FrameError as e:
+                self._bad[i] = str(e)
         sem = self.root / "semantic_class"
         self.label_dir = sem if sem.is_dir() else None
+        if self.label_dir is not None:
+            for i in range(len(self.colors)):
+                path = self._label_path(i)
+                if not path.is_file():
+                    self._bad.setdefault(i, f"{path}: missing label image")
         self._classes = self._find_classes()
+
+    def _label_path(self, i: int) -> Path:
+        index = int(self.colors[i].stem.replace("frame", ""))
+        return self.label_dir / f"semantic_class_{index}.png"
+
+    def frame_name(self, i: int) -> str:
+        return self.colors[i].stem
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self._bad
 
     def _find_classes(self):
         """Class names and colours from a *_classes.json next to the scene, if there is one."""
@@ -119,14 +142,15 @@ class ReplicaSequence(RGBDSequence):
         return len(self.colors)
 
     def __getitem__(self, i: int) -> RGBDFrame:
+        if i in self._bad:
+            raise FrameError(self._bad[i])
         rgb = read_rgb(self.colors[i])
         depth = read_depth(self.depths[i], self.scale)
         check_size(self.colors[i], rgb, self.width, self.height)
         check_size(self.depths[i], depth, self.width, self.height)
         labels = None
         if self.label_dir is not None:
-            index = int(self.colors[i].stem.replace("frame", ""))
-            path = self.label_dir / f"semantic_class_{index}.png"
+            path = self._label_path(i)
             labels = read_labels(path)
             check_size(path, labels, self.width, self.height)
         pose = None if self.poses is None else self.poses[i]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
 from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_matrix, read_rgb
 
 DEFAULT_K = np.array([[585.0, 0, 320.0], [0, 585.0, 240.0], [0, 0, 1]])
@@ -29,6 +29,17 @@ class SevenScenesSequence(RGBDSequence):
             raise ValueError(f"{intr}: intrinsics must be finite with positive focal lengths")
         first = read_rgb(self.colors[0])
         self._height, self._width = first.shape[:2]
+        self._bad: dict[int, str] = {}
+        for i in range(len(self.colors)):
+            depth = self._path(i, ".depth.png")
+            if not depth.is_file():
+                self._bad[i] = f"{depth}: missing depth image for {self.colors[i].name}"
+
+    def frame_name(self, i: int) -> str:
+        return self.colors[i].name.split(".")[0]
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self._bad
 
     def _path(self, i: int, suffix: str) -> Path:
         """frame-000012.color.jpg -> frame-000012<suffix>."""
@@ -50,6 +61,8 @@ class SevenScenesSequence(RGBDSequence):
         return len(self.colors)
 
     def __getitem__(self, i: int) -> RGBDFrame:
+        if i in self._bad:
+            raise FrameError(self._bad[i])
         rgb = read_rgb(self.colors[i])
         depth_path = self._path(i, ".depth.png")
         depth = read_depth(depth_path, self.scale, invalid_values=(0, 65535))
@@ -58,6 +71,6 @@ class SevenScenesSequence(RGBDSequence):
         pose_path = self._path(i, ".pose.txt")
         pose = None
         if pose_path.is_file():
-            pose = read_matrix(pose_path, (4, 4))
+            pose = read_matrix(pose_path, (4, 4), error=FrameError)
             check_rigid(pose_path, pose)
         return RGBDFrame(i, rgb, depth, pose)

@@ -7,7 +7,9 @@ Non-finite geometry (means, quats, scales) is not an error: the native projectio
 culls such a Gaussian (radius 0, zero gradients), as it does one behind the camera,
 so a single diverged Gaussian does not stop a long optimisation. Non-finite
 appearance (opacities, colors, features, background) cannot be culled without
-changing the image, so it is a ValueError. On CPU, a call whose buffers would not
+changing the image, so it is a ValueError (here for CPU tensors; for CUDA ones checking
+here would make every call wait for the GPU, so the device checks them and reports
+with the intersection count). On CPU, a call whose buffers would not
 fit in the memory available is a ValueError too, before anything is allocated
 (Linux may otherwise grant the memory and kill the process when it is touched).
 """
@@ -215,8 +217,9 @@ def check_inputs(
     K = check_tensor("K", K, (3, 3), **kw)
     width, height = check_image_size(width, height)
     near, far = check_clip_planes(near, far)
-    check_finite({"opacities": opacities, "colors": colors, "features": features,
-                  "background": background})  # fmt: skip
+    if means.device.type == "cpu":  # on CUDA a host read per call: checked on the device there
+        check_finite({"opacities": opacities, "colors": colors, "features": features,
+                      "background": background})  # fmt: skip
     check_memory(n, features.shape[1], width, height, means.device)
     return RasterInputs(means, quats, scales, opacities, colors, features, background, viewmat, K,
                         width, height, near, far)  # fmt: skip

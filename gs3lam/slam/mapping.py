@@ -5,9 +5,8 @@ mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
 from __future__ import annotations
 
 import logging
-import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -19,7 +18,7 @@ from gs3lam.slam.field import (
     gaussians_from_pixels,
     make_optimizer,
 )
-from gs3lam.slam.finite import all_finite
+from gs3lam.slam.finite import all_finite, finite_flag
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
 from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cross_entropy, ssim
@@ -70,7 +69,8 @@ class MappingResult:
     last_loss: float
     pruned: int
     seconds_per_iteration: float
-    # Steps with a non-finite loss or gradient, not taken (nothing applied to the map).
+    # Steps with a non-finite loss or gradient, dropped (their gradient zeroed: nothing of it
+    # reaches the map).
     skipped_steps: int = 0
     # True when the map had non-finite values after the frame and was restored as it was
     # before the frame's mapping.
@@ -203,8 +203,12 @@ def map_frame(
     scene_radius: float,
     generator: torch.Generator,
     ignore_index: int | None = None,
+    on_iteration: Callable[[], None] | None = None,
 ) -> MappingResult:
-    """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s."""
+    """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s.
+
+    on_iteration: called at every iteration boundary (iterations + 1 calls), as in tracking.
+    """
     extra = {"decoder": decoder} if decoder is not None else {}
     optimizer = make_optimizer(field, s.lrs, extra)
     window = []
@@ -212,11 +216,14 @@ def map_frame(
         window = covisible_keyframes(
             current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
         )
-    pruned, first, last, skipped = 0, float("nan"), float("nan"), 0
+    pruned, first, last = 0, float("nan"), float("nan")
+    skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
     start = time.perf_counter()
     for it in range(iterations):
+        if on_iteration is not None:
+            on_iteration()
         if it in s.prune_at:
             pruned += prune(field, optimizer, s, scene_radius)
         if s.keyframe_strategy == "rskm":
@@ -226,29 +233,41 @@ def map_frame(
         frame, c2w = (current, current_c2w) if choice < 0 else (
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
         loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index)
-        value = float(loss.detach())
-        first = value if it == 0 else first
-        last = value
         optimizer.zero_grad(set_to_none=True)
-        if not math.isfinite(value):  # the step is not taken: nothing reaches the map
-            skipped += 1
-            continue
         loss.backward()
-        if not _gradients_finite(optimizer):
-            skipped += 1
-            continue
+        skipped += drop_non_finite_step(optimizer, loss.detach())
         optimizer.step()
+        # Kept on the device: reading them here would make every iteration wait.
+        first = loss.detach() if it == 0 else first
+        last = loss.detach()
+    if on_iteration is not None:
+        on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
+    skipped_steps = 0
+    if iterations > 0:  # the one host read of the frame
+        first, last, skipped_steps = torch.stack([first, last, skipped.to(first.dtype)]).tolist()
     rolled_back = not _map_finite(field, decoder)
     if rolled_back:
         _restore(field, decoder, snapshot)
     elapsed = time.perf_counter() - start
-    return MappingResult(first, last, pruned, elapsed / max(1, iterations), skipped, rolled_back)
+    return MappingResult(first, last, pruned, elapsed / max(1, iterations), int(skipped_steps),
+                         rolled_back)  # fmt: skip
 
 
-def _gradients_finite(optimizer: torch.optim.Optimizer) -> bool:
-    return all_finite(p.grad for g in optimizer.param_groups for p in g["params"]
-                      if p.grad is not None)  # fmt: skip
+def drop_non_finite_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> torch.Tensor:
+    """Zeroes every gradient unless the loss and all gradients are finite; returns 1 (a device
+    tensor) for a step so dropped, else 0.
+
+    Decided on the device, so the loop never waits for it. Nothing of the bad gradient reaches
+    the map or Adam's moments; Adam still steps with the zero gradient (its moments decay once
+    and the momentum of the earlier steps moves the map): undoing that exactly would mean
+    copying the whole map every step.
+    """
+    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
+    bad = ~(torch.isfinite(loss) & finite_flag(grads, loss.device))
+    for grad in grads:
+        grad.masked_fill_(bad, 0.0)
+    return bad.to(torch.int64)
 
 
 def _map_finite(field: SGField, decoder: SemanticDecoder | None) -> bool:

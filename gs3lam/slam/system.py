@@ -17,6 +17,7 @@ import torch
 from gs3lam.config import Config
 from gs3lam.datasets.base import RGBDSequence
 from gs3lam.device import resolve_device  # noqa: F401 - re-exported (gs3lam-run uses it)
+from gs3lam.eval.memory import cuda_max_allocated_mib, peak_rss_mib
 from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe
@@ -45,6 +46,9 @@ class FrameLog:
     tracking_ms_per_iteration: float
     mapping_ms_per_iteration: float
     seconds: float
+    # Peaks of the process up to this frame, MiB (nan: not measured, e.g. an old checkpoint).
+    peak_rss_mib: float = float("nan")
+    cuda_max_allocated_mib: float = float("nan")
     skipped_steps: int = 0  # tracking and mapping steps not taken (non-finite loss or gradient)
     lost: bool = False  # tracking lost even after re-initialising: the frame was not mapped
     rolled_back: bool = False  # the frame's mapping made the map non-finite and was undone
@@ -90,10 +94,17 @@ class Slam:
         self.init = init_settings(cfg)
         self.num_classes = cfg.semantics.num_classes or sequence.num_classes
         self.semantic = cfg.semantics.enabled and self.num_classes > 0
+        if cfg.semantics.enabled and sequence.num_classes == 0:
+            self.semantic = False
+            logger.info("the sequence has no labels: semantics off (data.label_dir gives "
+                        "pseudo-labels)")  # fmt: skip
         self.K = np.asarray(sequence.K, dtype=np.float64)
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
         self._keyframe_cache: dict[int, FrameTensors] = {}
+        # Optional timing hook: called with "tracking", "mapping" or "first_frame_mapping" at
+        # every iteration boundary of that stage (gs3lam-bench slam uses it).
+        self.iteration_hook: Callable[[str], None] | None = None
 
     # -- frames -------------------------------------------------------------------------
 
@@ -135,8 +146,13 @@ class Slam:
         result = map_frame(
             s.field, s.decoder, frame, c2w, [], self.mapping, cfg.mapping.first_frame_iterations,
             s.scene_radius, s.generator, self.sequence.ignore_index,
+            self._hook("first_frame_mapping"),
         )  # fmt: skip
         return result, int(valid.sum())
+
+    def _hook(self, stage: str) -> Callable[[], None] | None:
+        hook = self.iteration_hook
+        return None if hook is None else lambda: hook(stage)
 
     def step(self) -> FrameLog:
         """Processes frame state.next_frame."""
@@ -159,7 +175,7 @@ class Slam:
                 mapped = map_frame(
                     s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
                     cfg.mapping.iterations, s.scene_radius, s.generator,
-                    self.sequence.ignore_index,
+                    self.sequence.ignore_index, self._hook("mapping"),
                 )  # fmt: skip
         skipped += mapped.skipped_steps
         if skipped:
@@ -180,6 +196,8 @@ class Slam:
             tracking_ms_per_iteration=track_ms,
             mapping_ms_per_iteration=1e3 * mapped.seconds_per_iteration,
             seconds=time.perf_counter() - start,
+            peak_rss_mib=peak_rss_mib(),
+            cuda_max_allocated_mib=cuda_max_allocated_mib(self.device),
             skipped_steps=skipped,
             lost=lost,
             rolled_back=mapped.rolled_back,
@@ -214,7 +232,8 @@ class Slam:
         prev2 = s.poses[i - 2] if i >= 2 and cfg.tracking.constant_velocity else None
         guess = predict_constant_velocity(s.poses[i - 1], prev2)
         ignore = self.sequence.ignore_index
-        tracked = track_frame(s.field, s.decoder, frame, guess, self.track, ignore)
+        hook = self._hook("tracking")
+        tracked = track_frame(s.field, s.decoder, frame, guess, self.track, ignore, hook)
         skipped = tracked.skipped_steps
         reference = self._reference_loss()
         if not self._is_lost(tracked.best_loss, reference):
@@ -223,7 +242,7 @@ class Slam:
         logger.warning("frame %d: track lost (tracking loss %.4g, %.1fx the recent median %.4g); "
                        "tracking again from the pose of frame %d", i, tracked.best_loss,
                        tracked.best_loss / reference, reference, good)  # fmt: skip
-        retry = track_frame(s.field, s.decoder, frame, s.poses[good], self.track, ignore)
+        retry = track_frame(s.field, s.decoder, frame, s.poses[good], self.track, ignore, hook)
         skipped += retry.skipped_steps
         best = retry if retry.best_loss < tracked.best_loss else tracked
         lost = self._is_lost(best.best_loss, reference)

@@ -48,7 +48,8 @@ def test_every_key_refuses_a_wrong_type(key, value):
 def test_the_wrong_type_cases_cover_the_schema():
     text_keys = [key for key, value in LEAVES if value is None]
     assert len(WRONG_TYPES) >= 60, len(WRONG_TYPES)
-    assert set(text_keys) <= {"data.root", "run.device", "run.output_dir"}, text_keys
+    paths = {"data.root", "data.camera", "data.label_map", "data.label_dir", "run.output_dir"}
+    assert set(text_keys) <= paths | {"run.device"}, text_keys
 
 
 # One case per range rule of the schema (gs3lam/config/schema.py, the _validate methods).

@@ -1,307 +1,316 @@
-"""Broken input data for the existing loaders (Replica, 7-Scenes, the image readers, the frame
-selection, the demo scene): each case is one clear line that names the file (or key) and
-what is wrong, never a stack trace from numpy, OpenCV or json.
+"""Bad input gives one clear ValueError naming the file (or key) at fault, when the sequence
+opens or, for a frame's own content, when that frame is read: never later.
 
-Sequences are written small into tmp_path, then one thing is broken per case.
-"""
+Each case writes a small valid sequence, breaks one thing and says what the message must
+contain. ``BAD_INPUT_CASES`` is the count reported in the change log."""
 
 from __future__ import annotations
 
-import json
-from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+import yaml
 
-from gs3lam.config import DataConfig
-from gs3lam.datasets.factory import Subsequence, open_sequence
-from gs3lam.datasets.replica import ReplicaSequence
-from gs3lam.datasets.sevenscenes import SevenScenesSequence
+from gs3lam.config import ConfigError, DataConfig
+from gs3lam.datasets.base import FrameError
+from gs3lam.datasets.factory import open_sequence
 
-W, H, N = 32, 24, 3
-
-
-def _colour(i: int) -> np.ndarray:
-    g = np.random.default_rng(i)
-    return g.integers(0, 256, (H, W, 3), dtype=np.uint8)
+from . import writers
 
 
-def _depth_mm(i: int) -> np.ndarray:
-    return np.full((H, W), 1500 + 100 * i, dtype=np.uint16)
+def _write(path: Path, text: str | bytes) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(text, bytes):
+        path.write_bytes(text)
+    else:
+        path.write_text(text)
+    return str(path)
 
 
-def _pose(i: int) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = [0.01 * i, 0.0, 0.0]
-    return T
+def _camera(root: Path, **change) -> str:
+    cam = yaml.safe_load((root / "camera.yaml").read_text())
+    for k, v in change.items():
+        if v is None:
+            cam.pop(k)
+        else:
+            cam[k] = v
+    return _write(root / "camera.yaml", yaml.safe_dump(cam))
 
 
-def make_replica(root: Path) -> Path:
-    res = root / "results"
-    res.mkdir(parents=True)
-    sem = root / "semantic_class"
-    sem.mkdir()
-    for i in range(N):
-        cv2.imwrite(str(res / f"frame{i:06d}.jpg"), _colour(i))
-        cv2.imwrite(str(res / f"depth{i:06d}.png"), _depth_mm(i))
-        cv2.imwrite(str(sem / f"semantic_class_{i}.png"), np.full((H, W), i + 1, np.uint8))
-    (root / "traj.txt").write_text("\n".join(" ".join(map(str, _pose(i).ravel()))
-                                             for i in range(N)) + "\n")  # fmt: skip
-    camera = {"w": W, "h": H, "fx": 30.0, "fy": 30.0, "cx": 15.5, "cy": 11.5, "scale": 1000.0}
-    (root / "cam_params.json").write_text(json.dumps({"camera": camera}))
-    return root
+def _unlink(path: Path) -> str:
+    path.unlink()
+    return str(path)
 
 
-def make_7scenes(root: Path) -> Path:
-    root.mkdir(parents=True)
-    for i in range(N):
-        cv2.imwrite(str(root / f"frame-{i:06d}.color.png"), _colour(i))
-        cv2.imwrite(str(root / f"frame-{i:06d}.depth.png"), _depth_mm(i))
-        np.savetxt(root / f"frame-{i:06d}.pose.txt", _pose(i))
-    return root
+def _depth8(path: Path) -> str:
+    import cv2
+
+    cv2.imwrite(str(path), np.zeros((writers.H, writers.W), np.uint8))
+    return str(path)
 
 
-def read_all(seq) -> None:
-    for i in range(len(seq)):
-        seq[i]
+def _resized(path: Path, w: int, h: int) -> str:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(path), cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST))
+    return str(path)
 
 
-def truncate(path: Path, keep: float = 0.5) -> None:
-    data = path.read_bytes()
-    path.write_bytes(data[: int(len(data) * keep)])
+def _pose_line(root: Path, k: int, line: str) -> str:
+    path = root / "poses.txt"
+    lines = path.read_text().splitlines()
+    lines[k] = line
+    return _write(path, "\n".join(lines) + "\n")
 
 
-def write_pose(path: Path, T: np.ndarray) -> None:
+def _rgb_labels(path: Path) -> str:
+    import cv2
+
+    cv2.imwrite(str(path), np.zeros((writers.H, writers.W, 3), np.uint8))
+    return str(path)
+
+
+def _scaled_pose(path: Path) -> str:
+    T = np.loadtxt(path)
+    T[:3, :3] *= 1.1
     np.savetxt(path, T)
+    return str(path)
 
 
-def replace_traj_line(root: Path, line: int, text: str) -> None:
-    lines = (root / "traj.txt").read_text().splitlines()
-    lines[line] = text
-    (root / "traj.txt").write_text("\n".join(lines) + "\n")
+FOLDER, TUM, SCANNET, REPLICA, SEVENSCENES = "folder", "tum", "scannet", "replica", "7scenes"
+WRITERS = {
+    FOLDER: writers.write_folder,
+    TUM: writers.write_tum,
+    SCANNET: writers.write_scannet,
+    REPLICA: writers.write_replica,
+    SEVENSCENES: writers.write_7scenes,
+}
+CORRUPT = b"\x89PNG\r\n\x1a\nthis is not an image"
+
+# (id, format, break(root) -> text the message must name, when it fails, message words)
+# fmt: off
+CASES = [
+    ("folder-no-camera", FOLDER, lambda r: _unlink(r / "camera.yaml"), "open", "not found"),
+    ("camera-missing-key", FOLDER, lambda r: _camera(r, fx=None), "open", "missing fx"),
+    ("camera-typo", FOLDER, lambda r: _camera(r, fxx=1.0), "open", "did you mean 'fx'"),
+    ("camera-bad-focal", FOLDER, lambda r: _camera(r, fy=-3.0), "open", "fy must be > 0"),
+    ("camera-bad-size", FOLDER, lambda r: _camera(r, width=3.5), "open", "positive integer"),
+    ("camera-bad-distortion", FOLDER, lambda r: _camera(r, distortion=[0.1, 0.2]), "open",
+     "4, 5 or 8 numbers"),
+    ("camera-no-depth-scale", FOLDER, lambda r: _camera(r, depth_scale=None), "open",
+     "depth_scale"),
+    ("camera-not-yaml", FOLDER, lambda r: _write(r / "camera.yaml", "fx: [1, "), "open",
+     "not a readable YAML"),
+    ("folder-no-rgb", FOLDER, lambda r: _unlink_dir(r / "rgb"), "open", "missing folder"),
+    ("folder-empty-depth", FOLDER, lambda r: _empty_dir(r / "depth"), "open", "no images"),
+    ("folder-unpaired", FOLDER, lambda r: _unpair(r / "depth" / "000002.png", r / "rgb"),
+     "open", "do not pair up by name"),
+    ("folder-corrupt-rgb", FOLDER, lambda r: _write(r / "rgb" / "000001.png", CORRUPT),
+     "read", "not a readable image"),
+    ("folder-depth-8bit", FOLDER, lambda r: _depth8(r / "depth" / "000001.png"), "read",
+     "single-channel 16-bit"),
+    ("folder-depth-size", FOLDER, lambda r: _resized(r / "depth" / "000001.png", 16, 12),
+     "read", "size 16x12, expected 32x24"),
+    ("folder-rgb-size", FOLDER, lambda r: _resized(r / "rgb" / "000002.png", 30, 24), "read",
+     "size 30x24"),
+    ("folder-non-rigid-pose", FOLDER,
+     lambda r: _pose_line(r, 1, "100.033 0 0 0 0 0 0 0"), "open", "pose 2"),
+    ("folder-pose-count", FOLDER, lambda r: _pose_count(r), "open", "3 poses for 4 frames"),
+    ("folder-pose-text", FOLDER, lambda r: _pose_line(r, 0, "t x y z"), "open",
+     "not a line of numbers"),
+    ("folder-pose-columns", FOLDER, lambda r: _pose_line(r, 0, "1 2 3 4 5 6 7"), "open",
+     "8 numbers"),
+    ("folder-missing-label", FOLDER, lambda r: _unlink(r / "labels" / "000003.png"), "open",
+     "missing label image"),
+    ("folder-label-out-of-range", FOLDER, lambda r: _few_classes(r), "read",
+     "outside the 3 classes"),
+    ("folder-label-rgb", FOLDER, lambda r: _rgb_labels(r / "labels" / "000000.png"), "read",
+     "single-channel"),
+    ("folder-bad-label-map", FOLDER, lambda r: _write(r / "labels.yaml", "names: [a]\n"),
+     "open", "needs 'classes'"),
+    ("folder-label-map-colours", FOLDER,
+     lambda r: _write(r / "labels.yaml", "classes: [{name: a, color: [1, 2]}]\n"), "open",
+     "colours"),
+    ("tum-no-rgb-list", TUM, lambda r: _unlink(r / "rgb.txt"), "open", "missing"),
+    ("tum-bad-line", TUM, lambda r: _write(r / "depth.txt", "1.0\n"), "open",
+     "expected 'timestamp filename'"),
+    ("tum-listed-file-missing", TUM, lambda r: _unlink(sorted((r / "depth").iterdir())[2]),
+     "open", "listed in rgb.txt/depth.txt"),
+    ("tum-gt-format", TUM,
+     lambda r: _write(r / "groundtruth.txt", " ".join(["1"] * 16) + "\n"), "open",
+     "expected TUM lines"),
+    ("tum-corrupt-depth", TUM, lambda r: _write(sorted((r / "depth").iterdir())[1], CORRUPT),
+     "read", "not a readable image"),
+    ("scannet-no-color", SCANNET, lambda r: _unlink_dir(r / "color"), "open", "missing folder"),
+    ("scannet-count", SCANNET, lambda r: _unpair(r / "depth" / "3.png", r / "color"), "open",
+     "do not pair up"),
+    ("scannet-no-intrinsics", SCANNET, lambda r: _unlink_dir(r / "intrinsic"), "open",
+     "intrinsic_color.txt"),
+    ("scannet-non-rigid", SCANNET, lambda r: _scaled_pose(r / "pose" / "1.txt"), "open",
+     "not rigid"),
+    ("scannet-pose-garbage", SCANNET, lambda r: _write(r / "pose" / "2.txt", "a b c\n"),
+     "open", "not a 4x4 matrix"),
+    ("scannet-missing-label", SCANNET, lambda r: _unlink(r / "label-filt" / "0.png"), "open",
+     "missing label image"),
+    ("replica-count", REPLICA, lambda r: _unpair(r / "results" / "depth000002.png", r /
+     "results" / "frame000002.jpg"), "open", "has no depth image"),
+    ("replica-short-traj", REPLICA, lambda r: _traj_rows(r, 2), "open", "2 poses for 3 frames"),
+    ("replica-non-rigid", REPLICA, lambda r: _traj_scale(r), "open", "line 2"),
+    ("replica-missing-label", REPLICA,
+     lambda r: _unlink(r / "semantic_class" / "semantic_class_1.png"), "open",
+     "missing label image"),
+    ("7scenes-missing-depth", SEVENSCENES, lambda r: _unlink(r / "frame-000001.depth.png"),
+     "open", "missing depth image"),
+    ("7scenes-corrupt-depth", SEVENSCENES,
+     lambda r: _write(r / "frame-000002.depth.png", CORRUPT), "read", "not a readable image"),
+    ("7scenes-pose-garbage", SEVENSCENES,
+     lambda r: _write(r / "frame-000001.pose.txt", "x\n"), "read", "not a 4x4 matrix"),
+]
+# fmt: on
 
 
-def scaled(T: np.ndarray, s: float) -> np.ndarray:
-    T = T.copy()
-    T[:3, :3] *= s
-    return T
+def _unpair(path: Path, partner: Path) -> str:
+    """Deletes path; the message must then name its partner (the file left without one)."""
+    path.unlink()
+    if partner.is_dir():
+        partner = next(p for p in partner.iterdir() if p.stem == path.stem)
+    return str(partner)
 
 
-R = "results"
-# name -> (break the folder, the message must contain these (path parts relative to root))
-REPLICA_CASES: dict[str, tuple[Callable[[Path], object], tuple[str, ...]]] = {
-    "truncated colour JPEG": (lambda r: truncate(r / R / "frame000001.jpg"),
-                              ("frame000001.jpg", "truncated JPEG")),
-    "corrupt colour (random bytes)": (
-        lambda r: (r / R / "frame000002.jpg").write_bytes(bytes(range(256)) * 4 + b"\xff\xd9"),
-        ("frame000002.jpg", "not a readable image")),
-    "empty colour file": (lambda r: (r / R / "frame000001.jpg").write_bytes(b""),
-                          ("frame000001.jpg", "empty file")),
-    "truncated depth PNG": (lambda r: truncate(r / R / "depth000001.png"),
-                            ("depth000001.png", "not a readable image")),
-    "missing depth (fewer depth images)": (lambda r: (r / R / "depth000002.png").unlink(),
-                                           ("results", "3 colour images but 2 depth images")),
-    "depth of another frame (misnumbered)": (
-        lambda r: (r / R / "depth000001.png").rename(r / R / "depth000007.png"),
-        ("frame000001.jpg", "no matching depth image", "found depth000002.png")),
-    "depth 8-bit": (lambda r: cv2.imwrite(str(r / R / "depth000001.png"),
-                                          np.full((H, W), 7, np.uint8)),
-                    ("depth000001.png", "single-channel 16-bit", "uint8")),
-    "depth 3-channel": (lambda r: cv2.imwrite(str(r / R / "depth000000.png"), _colour(0)),
-                        ("depth000000.png", "single-channel 16-bit")),
-    "colour of another size": (
-        lambda r: cv2.imwrite(str(r / R / "frame000001.jpg"), np.zeros((H + 2, W, 3), np.uint8)),
-        ("frame000001.jpg", f"size {W}x{H + 2}, expected {W}x{H}")),
-    "depth of another size": (
-        lambda r: cv2.imwrite(str(r / R / "depth000002.png"), np.ones((H, W - 4), np.uint16)),
-        ("depth000002.png", f"size {W - 4}x{H}, expected {W}x{H}")),
-    "labels of another size": (
-        lambda r: cv2.imwrite(str(r / "semantic_class" / "semantic_class_1.png"),
-                              np.ones((H // 2, W // 2), np.uint8)),
-        ("semantic_class_1.png", "expected")),
-    "labels in colour": (
-        lambda r: cv2.imwrite(str(r / "semantic_class" / "semantic_class_2.png"), _colour(2)),
-        ("semantic_class_2.png", "single-channel")),
-    "missing label image": (lambda r: (r / "semantic_class" / "semantic_class_1.png").unlink(),
-                            ("semantic_class_1.png", "missing")),
-    "empty label folder": (
-        lambda r: [p.unlink() for p in (r / "semantic_class").iterdir()],
-        ("semantic_class", "no semantic_class_*.png")),
-    "non-rigid pose (scaled rotation)": (
-        lambda r: replace_traj_line(r, 1, " ".join(map(str, scaled(_pose(1), 1.2).ravel()))),
-        ("traj.txt line 2", "not rigid")),
-    "non-rigid pose (reflection)": (
-        lambda r: replace_traj_line(r, 2, " ".join(map(str, scaled(_pose(2), -1.0).ravel()))),
-        ("traj.txt line 3", "not rigid")),
-    "pose with NaN": (lambda r: replace_traj_line(r, 0, " ".join(["nan"] * 16)),
-                      ("traj.txt line 1", "not a finite 4x4")),
-    "pose bad last row": (
-        lambda r: replace_traj_line(r, 0, " ".join(map(str, [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0,
-                                                             0, 0, 1, 1]))),
-        ("traj.txt line 1", "not rigid")),
-    "trajectory with 12 numbers a line": (
-        lambda r: replace_traj_line(r, 0, " ".join(["1"] * 12)), ("traj.txt", "numbers")),
-    "trajectory all lines 12 numbers": (
-        lambda r: (r / "traj.txt").write_text("\n".join([" ".join(["0"] * 12)] * N) + "\n"),
-        ("traj.txt", "each line must hold 16 numbers, got 12")),
-    "trajectory with text": (lambda r: replace_traj_line(r, 1, "hello " * 16),
-                             ("traj.txt", "not a table of numbers")),
-    "trajectory too short": (lambda r: (r / "traj.txt").write_text(
-        " ".join(map(str, _pose(0).ravel())) + "\n"), ("traj.txt", "1 poses for 3 frames")),
-    "empty trajectory": (lambda r: (r / "traj.txt").write_text(""), ("traj.txt", "empty file")),
-    "camera file not JSON": (lambda r: (r / "cam_params.json").write_text("{w: 3"),
-                             ("cam_params.json", "not valid JSON")),
-    "camera file without camera": (lambda r: (r / "cam_params.json").write_text('{"cam": {}}'),
-                                   ("cam_params.json", '"camera"')),
-    "camera focal length zero": (
-        lambda r: (r / "cam_params.json").write_text(json.dumps({"camera": {"fx": 0}})),
-        ("cam_params.json", "camera.fx must be > 0")),
-    "camera width text": (
-        lambda r: (r / "cam_params.json").write_text(json.dumps({"camera": {"w": "640"}})),
-        ("cam_params.json", "camera.w must be a number")),
-    "empty results folder": (lambda r: [p.unlink() for p in (r / R).iterdir()],
-                             ("results", "no frame*.jpg colour images")),
-    "no results folder": (lambda r: [p.unlink() for p in (r / R).iterdir()]
-                          and (r / R).rmdir(), ("results", "no frame*.jpg")),
-}  # fmt: skip
+def _unlink_dir(path: Path) -> str:
+    for p in path.iterdir():
+        p.unlink()
+    path.rmdir()
+    return str(path)
 
 
-def one_line(exc: pytest.ExceptionInfo) -> str:
-    msg = str(exc.value)
-    assert "\n" not in msg, msg
-    return msg
+def _empty_dir(path: Path) -> str:
+    for p in path.iterdir():
+        p.unlink()
+    return str(path)
 
 
-@pytest.mark.parametrize("case", list(REPLICA_CASES))
-def test_replica_bad_input(tmp_path, case):
-    root = make_replica(tmp_path / "scene")
-    read_all(ReplicaSequence(root))  # the intact folder reads
-    breaker, expected = REPLICA_CASES[case]
-    breaker(root)
-    with pytest.raises(ValueError) as exc:
-        read_all(ReplicaSequence(root))
-    msg = one_line(exc)
-    for part in expected:
-        assert part in msg, (case, msg)
+def _pose_count(root: Path) -> str:
+    """A 4x4-per-line file with one pose too few."""
+    lines = [" ".join(["1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0"] + ["0"] * 3
+                      + ["1"]) for _ in range(3)]  # fmt: skip
+    return _write(root / "poses.txt", "\n".join(lines) + "\n")
 
 
-SEVEN_CASES: dict[str, tuple[Callable[[Path], object], tuple[str, ...]]] = {
-    "missing depth": (lambda r: (r / "frame-000001.depth.png").unlink(),
-                      ("frame-000001.depth.png", "missing")),
-    "truncated colour PNG": (lambda r: truncate(r / "frame-000002.color.png"),
-                             ("frame-000002.color.png", "not a readable image")),
-    "first colour corrupt": (lambda r: (r / "frame-000000.color.png").write_bytes(b"GIF89a..."),
-                             ("frame-000000.color.png", "not a readable image")),
-    "depth float-valued PNG of 8 bits": (
-        lambda r: cv2.imwrite(str(r / "frame-000001.depth.png"), np.ones((H, W), np.uint8)),
-        ("frame-000001.depth.png", "16-bit")),
-    "colour of another size": (
-        lambda r: cv2.imwrite(str(r / "frame-000002.color.png"), np.zeros((H, W * 2, 3), np.uint8)),
-        ("frame-000002.color.png", "expected")),
-    "pose 3x4": (lambda r: np.savetxt(r / "frame-000001.pose.txt", np.eye(4)[:3]),
-                 ("frame-000001.pose.txt", "expected 4x4 = 16 numbers, got 12")),
-    "pose with text": (lambda r: (r / "frame-000001.pose.txt").write_text("a b c d\n" * 4),
-                       ("frame-000001.pose.txt", "not a table of numbers")),
-    "pose non-rigid": (lambda r: write_pose(r / "frame-000002.pose.txt", scaled(_pose(2), 0.5)),
-                       ("frame-000002.pose.txt", "not rigid")),
-    "pose with inf": (lambda r: (r / "frame-000000.pose.txt").write_text("inf 0 0 0\n" * 4),
-                      ("frame-000000.pose.txt", "not a finite 4x4")),
-    "intrinsics 2x3": (lambda r: np.savetxt(r / "camera-intrinsics.txt", np.eye(3)[:2]),
-                       ("camera-intrinsics.txt", "3x3")),
-    "intrinsics negative focal": (
-        lambda r: np.savetxt(r / "camera-intrinsics.txt", np.diag([-500.0, 500.0, 1.0])),
-        ("camera-intrinsics.txt", "positive focal lengths")),
-    "empty folder": (lambda r: [p.unlink() for p in r.iterdir()], ("no frame-*.color.*",)),
-}  # fmt: skip
+def _few_classes(root: Path) -> str:
+    _write(root / "labels.yaml", yaml.safe_dump({"classes": ["a", "b", "c"]}))
+    return "frame 000000 labels"
 
 
-@pytest.mark.parametrize("case", list(SEVEN_CASES))
-def test_7scenes_bad_input(tmp_path, case):
-    root = make_7scenes(tmp_path / "seq-01")
-    read_all(SevenScenesSequence(root))
-    breaker, expected = SEVEN_CASES[case]
-    breaker(root)
-    with pytest.raises(ValueError) as exc:
-        read_all(SevenScenesSequence(root))
-    msg = one_line(exc)
-    for part in expected:
-        assert part in msg, (case, msg)
+def _traj_rows(root: Path, n: int) -> str:
+    rows = (root / "traj.txt").read_text().splitlines()[:n]
+    return _write(root / "traj.txt", "\n".join(rows) + "\n")
 
 
-@pytest.mark.parametrize("loader", [ReplicaSequence, SevenScenesSequence])
-def test_missing_root_folder(tmp_path, loader):
-    with pytest.raises(ValueError) as exc:
-        loader(tmp_path / "nowhere")
-    assert "nowhere" in one_line(exc) and "no such folder" in str(exc.value)
+def _traj_scale(root: Path) -> str:
+    rows = np.loadtxt(root / "traj.txt")
+    rows[1, 0] *= 2.0
+    np.savetxt(root / "traj.txt", rows)
+    return str(root / "traj.txt")
+
+
+BAD_INPUT_CASES = len(CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_names_the_file(tmp_path, case):
+    _, fmt, breaks, when, words = case
+    root = tmp_path / "seq"
+    WRITERS[fmt](root)
+    named = breaks(root)
+    data = DataConfig(dataset=fmt, root=str(root))
+    if when == "open":
+        with pytest.raises(ValueError) as err:
+            open_sequence(data)
+    else:
+        seq = open_sequence(data)  # opening succeeds: the problem is in one frame's content
+        with pytest.raises(FrameError) as err:
+            for i in range(len(seq)):
+                seq[i]
+    message = str(err.value)
+    assert named in message, message
+    assert words in message, message
+    assert "\n" not in message
+
+
+def test_frame_problems_can_be_skipped_where_open_time_ones_stop(tmp_path):
+    """The open-time cases that are about one frame tell the user about skip_bad_frames."""
+    root = tmp_path / "seq"
+    writers.write_folder(root)
+    (root / "labels" / "000001.png").unlink()
+    with pytest.raises(ValueError, match="data.skip_bad_frames=true skips such frames"):
+        open_sequence(DataConfig(dataset="folder", root=str(root)))
 
 
 @pytest.mark.parametrize(
-    "data, expected",
+    "key, value, words",
     [
-        ({"dataset": "replica", "first_frame": 5}, "data.first_frame=5 is outside"),
-        ({"dataset": "replica", "first_frame": 2, "last_frame": 1}, "data.last_frame"),
-        ({"dataset": "scannet"}, "has no loader yet"),
+        ("crop", -1, "data.crop must be >= 0"),
+        ("time_tolerance", 0.0, "data.time_tolerance must be > 0"),
+        ("label_remap", ((1, 2), (1, 3)), "each raw id once"),
+        ("pose_lookup", "closest", "'interpolate', 'nearest'"),
+        ("pairing", "stem", "'auto', 'name', 'timestamp'"),
     ],
 )
-def test_frame_selection_and_dataset(tmp_path, data, expected):
-    root = make_replica(tmp_path / "scene")
-    with pytest.raises(ValueError) as exc:
-        open_sequence(DataConfig(**data, root=str(root)))
-    assert expected in one_line(exc)
+def test_bad_data_keys(key, value, words):
+    with pytest.raises(ConfigError, match=words.replace("(", r"\(")):
+        DataConfig(**{key: value})
 
 
-def test_no_valid_depth_in_the_first_frame(tmp_path):
-    """All-zero depth on frame 0: the map cannot start, and the run says so."""
-    from gs3lam.config import load_config
-    from gs3lam.slam.system import Slam
-
-    root = make_replica(tmp_path / "scene")
-    cv2.imwrite(str(root / R / "depth000000.png"), np.zeros((H, W), np.uint16))
-    cfg = load_config("replica", [f"data.root={root}", "mapping.first_frame_iterations=1"])
-    import torch
-
-    slam = Slam(cfg, open_sequence(cfg.data), torch.device("cpu"))
-    with pytest.raises(ValueError) as exc:
-        slam.step()
-    assert "frame 0 has no valid depth" in one_line(exc)
+def test_missing_root_and_oversized_crop(tmp_path):
+    with pytest.raises(ValueError, match="data.root is not set"):
+        open_sequence(DataConfig(dataset="folder"))
+    with pytest.raises(ValueError, match=f"data.root={tmp_path / 'nowhere'}: no such folder"):
+        open_sequence(DataConfig(dataset="tum", root=str(tmp_path / "nowhere")))
+    writers.write_folder(tmp_path / "seq")
+    with pytest.raises(ValueError, match="data.crop=12 leaves nothing"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"), crop=12))
 
 
-def test_an_empty_sequence_is_refused():
-    import torch
-
-    from gs3lam.config import Config
-    from gs3lam.slam.system import Slam
-
-    class Empty(Subsequence):
-        def __len__(self):
-            return 0
-
-    from gs3lam.datasets.demo import DemoScene
-
-    with pytest.raises(ValueError, match="the sequence has no frames"):
-        Slam(Config(), Empty(DemoScene(num_frames=1, width=16, height=12)), torch.device("cpu"))
+def test_remap_target_outside_the_classes(tmp_path):
+    writers.write_folder(tmp_path / "seq")  # its labels.yaml has the demo's 12 classes
+    with pytest.raises(ValueError, match=r"label remap targets \[12\] are not among the 12"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 label_map=str(_remap_file(tmp_path))))  # fmt: skip
 
 
-def test_a_bad_frame_mid_run_is_one_line_from_gs3lam_run(tmp_path, capsys):
-    """Through the CLI: frame 2's JPEG is truncated; the run stops with one line naming it
-    (exit 2) and frames 0-1 are checkpointed."""
-    import gs3lam.cli.run as cli
-    from gs3lam.io.checkpoint import load_checkpoint
-
-    root = make_replica(tmp_path / "scene")
-    truncate(root / R / "frame000002.jpg")
-    out = tmp_path / "out"
-    argv = ["--config", "replica", f"data.root={root}", "--output", str(out), "--device", "cpu",
-            "--no-progress", "mapping.first_frame_iterations=2", "tracking.iterations=1",
-            "mapping.iterations=1", "run.checkpoint_every=1"]  # fmt: skip
-    assert cli.main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "frame000002.jpg" in err and "truncated JPEG" in err
-    assert load_checkpoint(out / "checkpoint")["next_frame"] == 2
+def _remap_file(tmp_path: Path) -> Path:
+    path = tmp_path / "map.yaml"
+    path.write_text(yaml.safe_dump({"classes": [f"c{k}" for k in range(12)], "remap": {3: 12}}))
+    return path
 
 
-def count_cases() -> int:
-    return len(REPLICA_CASES) + len(SEVEN_CASES)
+def test_camera_key_only_where_it_is_read(tmp_path):
+    writers.write_replica(tmp_path / "seq")
+    with pytest.raises(ValueError, match="data.camera is read by the tum and folder formats"):
+        open_sequence(DataConfig(dataset="replica", root=str(tmp_path / "seq"),
+                                 camera=str(tmp_path / "camera.yaml")))  # fmt: skip
+
+
+def test_pseudo_label_problems(tmp_path):
+    writers.write_folder(tmp_path / "seq")
+    with pytest.raises(ValueError, match="data.label_dir=.*no such folder"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 label_dir=str(tmp_path / "none")))  # fmt: skip
+    (tmp_path / "pseudo").mkdir()
+    with pytest.raises(ValueError, match="000000.png: missing pseudo-label image"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 label_dir=str(tmp_path / "pseudo")))  # fmt: skip
+    with pytest.raises(ValueError, match="data.label_map=.*file not found"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 label_map=str(tmp_path / "none.yaml")))  # fmt: skip
+
+
+def test_timestamp_pairing_needs_numeric_names(tmp_path):
+    writers.write_folder(tmp_path / "seq")
+    (tmp_path / "seq" / "rgb" / "000000.png").rename(tmp_path / "seq" / "rgb" / "first.png")
+    with pytest.raises(ValueError, match="numeric file stems"):
+        open_sequence(DataConfig(dataset="folder", root=str(tmp_path / "seq"),
+                                 pairing="timestamp"))  # fmt: skip

@@ -260,8 +260,8 @@ def test_a_frame_still_lost_is_not_mapped(monkeypatch, caplog):
     track = system.track_frame
     slam_ref = {}
 
-    def always_bad(field, decoder, frame, c2w, s, ignore=None):
-        result = track(field, decoder, frame, c2w, s, ignore)
+    def always_bad(field, decoder, frame, *args):
+        result = track(field, decoder, frame, *args)
         if frame.index == JUMP_AT:
             result = dataclasses.replace(result, best_loss=1e9)
         return result
@@ -288,8 +288,8 @@ def test_a_frame_still_lost_is_not_mapped(monkeypatch, caplog):
 def test_lost_frames_in_a_row_are_mapped_again(monkeypatch, caplog):
     track = system.track_frame
 
-    def bad_from(field, decoder, frame, c2w, s, ignore=None):
-        result = track(field, decoder, frame, c2w, s, ignore)
+    def bad_from(field, decoder, frame, *args):
+        result = track(field, decoder, frame, *args)
         return dataclasses.replace(result, best_loss=1e9) if frame.index >= 4 else result
 
     monkeypatch.setattr(system, "track_frame", bad_from)
