@@ -19,6 +19,7 @@ TOOLS = {
     "export": "gs3lam.cli.export",
     "view": "gs3lam.cli.view",
     "bench": "gs3lam.cli.bench",
+    "doctor": "gs3lam.cli.doctor",
 }
 
 

@@ -6,6 +6,7 @@ can skip the frame; problems with the sequence as a whole raise a plain ValueErr
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -20,17 +21,29 @@ def _cv2():
     return cv2
 
 
-def _imread(path: Path, flags: int) -> np.ndarray:
-    img = _cv2().imread(str(path), flags)
+def _decode(path: Path, flags: int) -> np.ndarray:
+    """Reads and decodes an image; every failure is a FrameError naming the file."""
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise FrameError(f"{path}: missing (no such file)") from None
+    except OSError as exc:
+        raise FrameError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if data.size == 0:
+        raise FrameError(f"{path}: empty file")
+    # libjpeg decodes a truncated JPEG without an error (grey below the cut): a complete
+    # one ends with the end-of-image marker FF D9.
+    if path.suffix.lower() in (".jpg", ".jpeg") and b"\xff\xd9" not in data[-32:].tobytes():
+        raise FrameError(f"{path}: truncated JPEG (no end-of-image marker)")
+    img = _cv2().imdecode(data, flags)
     if img is None:
-        what = "missing" if not Path(path).is_file() else "not a readable image (corrupt?)"
-        raise FrameError(f"{path}: {what}")
+        raise FrameError(f"{path}: not a readable image (corrupt, truncated or not an image)")
     return img
 
 
 def read_rgb(path: Path) -> np.ndarray:
     """-> [H, W, 3] float32 in [0, 1]."""
-    img = _imread(path, _cv2().IMREAD_COLOR)
+    img = _decode(Path(path), _cv2().IMREAD_COLOR)
     return (img[:, :, ::-1].astype(np.float32) / 255.0).copy()
 
 
@@ -40,7 +53,7 @@ def read_depth(path: Path, scale: float, invalid_values: tuple[int, ...] = (0,))
     16-bit images hold raw units (metres = value / scale, ``invalid_values`` mark holes);
     32-bit float images (TIFF, EXR) hold metres already, non-finite or <= 0 = invalid.
     """
-    raw = _imread(path, _cv2().IMREAD_UNCHANGED)
+    raw = _decode(Path(path), _cv2().IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype not in (np.uint16, np.float32):
         raise FrameError(f"{path}: depth must be a single-channel 16-bit (or 32-bit float) "
                          f"image, got {raw.dtype} with shape {raw.shape}")  # fmt: skip
@@ -54,11 +67,57 @@ def read_depth(path: Path, scale: float, invalid_values: tuple[int, ...] = (0,))
 
 def read_labels(path: Path) -> np.ndarray:
     """8- or 16-bit single-channel label PNG -> [H, W] int64."""
-    raw = _imread(path, _cv2().IMREAD_UNCHANGED)
+    raw = _decode(Path(path), _cv2().IMREAD_UNCHANGED)
     if raw.ndim != 2 or raw.dtype not in (np.uint8, np.uint16):
         raise FrameError(f"{path}: labels must be a single-channel 8- or 16-bit image of class "
                          f"ids, got {raw.dtype} with shape {raw.shape}")  # fmt: skip
     return raw.astype(np.int64)
+
+
+def _table(path: Path) -> np.ndarray:
+    """A text file of numbers -> [rows, columns]; a ValueError says what is wrong (no path)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            rows = np.loadtxt(path, ndmin=2, dtype=np.float64)
+    except FileNotFoundError:
+        raise ValueError("missing (no such file)") from None
+    except (ValueError, OSError) as exc:  # text that is not numbers, ragged rows
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"not a table of numbers ({first})") from None
+    if rows.size == 0:
+        raise ValueError("empty file")
+    return rows
+
+
+def read_numbers(
+    path: Path, columns: int | None = None, error: type[ValueError] = ValueError
+) -> np.ndarray:
+    """A text file of numbers -> [rows, columns] float64, with errors that name the file."""
+    try:
+        rows = _table(path)
+    except ValueError as exc:
+        raise error(f"{path}: {exc}") from None
+    if columns is not None and rows.shape[1] != columns:
+        raise error(f"{path}: each line must hold {columns} numbers, got {rows.shape[1]}")
+    return rows
+
+
+def read_matrix(
+    path: Path, shape: tuple[int, int], error: type[ValueError] = ValueError
+) -> np.ndarray:
+    """A text file holding one matrix of `shape` (in any line layout) -> float64.
+
+    ``error=FrameError`` for a file that belongs to one frame (a pose)."""
+    what = f"not a {shape[0]}x{shape[1]} matrix of numbers"
+    try:
+        values = _table(path).reshape(-1)
+    except ValueError as exc:
+        raise error(f"{path}: {what} ({exc})") from None
+    if values.size != shape[0] * shape[1]:
+        raise error(f"{path}: {what} (expected {shape[0]}x{shape[1]} = {shape[0] * shape[1]} "
+                    f"numbers, got {values.size})")  # fmt: skip
+    return values.reshape(shape)
 
 
 def check_size(path: Path, image: np.ndarray, width: int, height: int) -> None:

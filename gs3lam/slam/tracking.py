@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import torch
 
 from gs3lam.slam.field import SGField
+from gs3lam.slam.finite import finite_flag
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.losses import semantic_cross_entropy
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
@@ -37,6 +38,8 @@ class TrackingResult:
     best_loss: float
     first_loss: float
     seconds_per_iteration: float
+    # Steps with a non-finite loss, gradient or update, not taken (the pose rolled back).
+    skipped_steps: int = 0
 
 
 def observed_mask(
@@ -114,7 +117,7 @@ def track_frame(
     best_q, best_t = quat.detach().clone(), trans.detach().clone()
     best_loss = torch.full((), float("inf"), device=field.device)
     first_loss = torch.full((), float("nan"), device=field.device)
-    always = torch.ones((), dtype=torch.bool, device=field.device)
+    skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     start = time.perf_counter()
     try:
         # The map is frozen while tracking: activate it once for all iterations.
@@ -127,20 +130,24 @@ def track_frame(
             value = loss.detach()
             if it == 0:
                 first_loss = value.clone()
-            # The last evaluated iterate when keep_best_pose is off.
-            better = value < best_loss if s.keep_best_pose else always
+            finite = torch.isfinite(value)  # a non-finite loss: nothing to learn from
+            # The last evaluated (finite) iterate when keep_best_pose is off.
+            better = finite & (value < best_loss) if s.keep_best_pose else finite
             best_q = torch.where(better, quat.detach(), best_q)
             best_t = torch.where(better, trans.detach(), best_t)
-            best_loss = torch.minimum(best_loss, value)
+            best_loss = torch.where(finite, torch.minimum(best_loss, value), best_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            opt.step()
+            skipped += step_if_finite(opt, (quat, trans), finite)
         if on_iteration is not None:
             on_iteration()
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
-    best_value, first_value = (float(v) for v in torch.stack([best_loss, first_loss]).cpu())
+    # The one host read of the frame.
+    best_value, first_value, skipped_value = torch.stack(
+        [best_loss, first_loss, skipped.to(best_loss.dtype)]
+    ).tolist()
     elapsed = time.perf_counter() - start
     w2c_best = pose_matrix(best_q, best_t).detach().to(torch.float64)
     return TrackingResult(
@@ -148,4 +155,39 @@ def track_frame(
         best_loss=best_value,
         first_loss=first_value,
         seconds_per_iteration=elapsed / max(1, s.iterations),
+        skipped_steps=int(skipped_value),
     )
+
+
+def step_if_finite(
+    opt: torch.optim.Optimizer, params: tuple[torch.Tensor, ...], finite_loss: torch.Tensor
+) -> torch.Tensor:
+    """opt.step(), undone unless the loss, the gradients and the updated parameters are all
+    finite; returns 1 (a device tensor) for a step not taken, else 0.
+
+    Decided on the device, so the loop never waits for it: the pose parameters and their
+    Adam moments are a few numbers, so keeping a copy to restore costs next to nothing.
+    Only Adam's step counter still advances on a step not taken.
+    """
+    before = [_adam_tensors(opt, p) for p in params]
+    saved = [{k: v.clone() for k, v in tensors.items()} for tensors in before]
+    opt.step()
+    with torch.no_grad():
+        grads = [p.grad for p in params if p.grad is not None]
+        if len(grads) == len(params):
+            ok = finite_loss & finite_flag([*grads, *params])
+        else:  # no gradient reached a parameter: nothing to step with
+            ok = torch.zeros_like(finite_loss)
+        for p, kept in zip(params, saved):
+            for key, now in _adam_tensors(opt, p).items():
+                # A moment the step created (the first step) is restored to zero.
+                old = kept[key] if key in kept else torch.zeros_like(now)
+                now.copy_(torch.where(ok, now, old))
+    return (~ok).to(torch.int64)
+
+
+def _adam_tensors(opt: torch.optim.Optimizer, p: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The parameter and its Adam moments (not the step counter, a host number)."""
+    state = opt.state.get(p, {})
+    moments = {k: state[k] for k in ("exp_avg", "exp_avg_sq") if k in state}
+    return {"param": p.detach(), **moments}
