@@ -152,9 +152,9 @@ def rasterize(
         >>> quats = torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1)
         >>> scales = torch.full((n, 1), 0.05)
         >>> opacities, colors = torch.full((n,), 0.9), torch.rand(n, 3)
+        >>> viewmat = torch.eye(4)  # camera at the origin, looking along +z
         >>> K = torch.tensor([[80.0, 0, 31.5], [0, 80.0, 23.5], [0, 0, 1]])
-        >>> out = gs3lam.rasterize(means, quats, scales, opacities, colors, torch.eye(4), K,
-        ...                        64, 48)
+        >>> out = gs3lam.rasterize(means, quats, scales, opacities, colors, viewmat, K, 64, 48)
         >>> out.color.shape, out.depth.shape, out.radii.shape
         (torch.Size([48, 64, 3]), torch.Size([48, 64, 1]), torch.Size([100]))
     """

@@ -105,3 +105,15 @@ def test_docstring_table_escapes_pipes_and_rejects_orphan_lines():
         docstring_markdown(no_name)
     with pytest.raises(ValueError, match="before any entry"):
         docstring_markdown(orphan)
+
+
+def test_rasterize_docstring_example_runs():
+    import doctest
+
+    import gs3lam.rasterizer.api as api
+
+    runner = doctest.DocTestRunner(optionflags=doctest.NORMALIZE_WHITESPACE)
+    for test in doctest.DocTestFinder().find(api.rasterize, "rasterize", globs={}):
+        runner.run(test)
+    result = runner.summarize(verbose=False)
+    assert result.attempted >= 8 and result.failed == 0
