@@ -117,3 +117,8 @@ def test_rasterize_docstring_example_runs():
         runner.run(test)
     result = runner.summarize(verbose=False)
     assert result.attempted >= 8 and result.failed == 0
+
+
+def test_generator_outside_a_checkout_says_where_to_run_it(tmp_path):
+    with pytest.raises(FileNotFoundError, match="from a gs3lam checkout"):
+        docs_main(["--root", str(tmp_path), "--check"])
