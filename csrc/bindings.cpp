@@ -85,13 +85,14 @@ PYBIND11_MODULE(_C, m) {
 
   m.def(
       "bin_gaussians_cpu",
-      [](int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths, Ptr radii, int width,
-         int height, int64_t n_isect, Ptr sorted_ids, Ptr tile_starts, int num_threads) {
+      [](int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths, Ptr radii,
+         Ptr tiles_touched, int width, int height, int64_t n_isect, Ptr sorted_ids, Ptr tile_starts,
+         int num_threads) {
         const gs3lam::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
         gs3lam::cpu::bin_gaussians(n, as<const float>(means2d), as<const float>(conics),
                                    as<const float>(opacities), as<const float>(depths),
-                                   as<const int32_t>(radii), image_only_camera(width, height),
-                                   n_isect, out, num_threads);
+                                   as<const int32_t>(radii), as<const int64_t>(tiles_touched),
+                                   image_only_camera(width, height), n_isect, out, num_threads);
       },
       nogil);
 

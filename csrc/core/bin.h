@@ -24,14 +24,20 @@ struct Footprint {
   float limit;     // on q; negative when the Gaussian contributes nowhere
   float px0, px1;  // pixel-centre range of the bounding box, inclusive
   float py0, py1;
-  TileRect rect;  // tiles of that box
+  TileRect rect;             // tiles of that box
+  float b_over_a, b_over_c;  // where q is smallest along a row (-b dy / a) or a column
 };
+
+// Above this opacity alpha >= 1/255 holds on the whole 3-sigma ellipse:
+// 255 o exp(-4.5) >= 1 for o >= exp(4.5) / 255 = 0.35301.
+constexpr float kOpacityWholeEllipse = 0.353f;
 
 // q bound from the opacity; 1e-3 in log space (0.1 % of alpha) covers the
 // rounding of exp in the blend. NaN opacity keeps the 3-sigma cut alone.
 GS3LAM_HD float footprint_limit(float opacity) {
-  const float alpha_limit = 2.0f * (logf(opacity / kAlphaMin) + 1e-3f);
-  return fminf(-2.0f * kMaxPowerCut, alpha_limit);
+  const float sigma_limit = -2.0f * kMaxPowerCut;
+  if (!(opacity < kOpacityWholeEllipse)) return sigma_limit;  // most Gaussians: no log
+  return fminf(sigma_limit, 2.0f * (logf(opacity / kAlphaMin) + 1e-3f));
 }
 
 // Per-axis half extent of the ellipse q <= limit (sqrt(limit * cov_xx) with
@@ -43,12 +49,12 @@ GS3LAM_HD float footprint_half_extent(float limit, float cov_axis, float radius)
 
 GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float opacity,
                               int radius) {
-  Footprint f{mean2d, conic, footprint_limit(opacity), 0, -1, 0, -1, {0, 0, -1, -1}};
+  Footprint f{mean2d, conic, footprint_limit(opacity), 0, -1, 0, -1, {0, 0, -1, -1}, 0, 0};
   if (radius <= 0 || !(f.limit >= 0.0f)) return f;
-  const float det = conic.a * conic.c - conic.b * conic.b;
+  const float inv_det = 1.0f / (conic.a * conic.c - conic.b * conic.b);
   const float r = static_cast<float>(radius);
-  const float hx = footprint_half_extent(f.limit, conic.c / det, r);
-  const float hy = footprint_half_extent(f.limit, conic.a / det, r);
+  const float hx = footprint_half_extent(f.limit, conic.c * inv_det, r);
+  const float hy = footprint_half_extent(f.limit, conic.a * inv_det, r);
   f.px0 = fmaxf(ceilf(mean2d.x - hx), 0.0f);
   f.px1 = fminf(floorf(mean2d.x + hx), static_cast<float>(cam.width - 1));
   f.py0 = fmaxf(ceilf(mean2d.y - hy), 0.0f);
@@ -67,25 +73,39 @@ GS3LAM_HD bool footprint_within(const Footprint& f, float dx, float dy) {
 
 // Whether the ellipse meets the box [x0, x1] x [y0, y1] of pixel centres: the
 // minimum of the convex q over the box is at the mean when the box holds it,
-// else on an edge, where it is a 1-D quadratic minimum clamped to the edge.
+// else on a face that faces the mean (moving from any other point of the box
+// towards the mean would stay in the box and lower q), where it is a 1-D
+// quadratic minimum clamped to the face. Needs b_over_a and b_over_c
+// (for_each_tile sets them).
 GS3LAM_HD bool footprint_touches(const Footprint& f, float x0, float x1, float y0, float y1) {
   const float dx0 = x0 - f.mean.x, dx1 = x1 - f.mean.x;
   const float dy0 = y0 - f.mean.y, dy1 = y1 - f.mean.y;
-  if (dx0 <= 0.0f && dx1 >= 0.0f && dy0 <= 0.0f && dy1 >= 0.0f) return true;
-  const float a = f.conic.a, b = f.conic.b, c = f.conic.c;
-  if (!(a > 0.0f && c > 0.0f)) return true;  // not an ellipse: keep every tile
-  const float dxs[2] = {dx0, dx1}, dys[2] = {dy0, dy1};
-  for (int e = 0; e < 2; ++e) {
-    if (footprint_within(f, dxs[e], clampf(-b * dxs[e] / c, dy0, dy1))) return true;
-    if (footprint_within(f, clampf(-b * dys[e] / a, dx0, dx1), dys[e])) return true;
+  const bool left = dx0 > 0.0f, right = dx1 < 0.0f, above = dy0 > 0.0f, below = dy1 < 0.0f;
+  if (!(left || right || above || below)) return true;       // the mean is in the box
+  if (!(f.conic.a > 0.0f && f.conic.c > 0.0f)) return true;  // not an ellipse: keep every tile
+  if (left || right) {
+    const float dx = left ? dx0 : dx1;
+    if (footprint_within(f, dx, clampf(-f.b_over_c * dx, dy0, dy1))) return true;
+  }
+  if (above || below) {
+    const float dy = above ? dy0 : dy1;
+    if (footprint_within(f, clampf(-f.b_over_a * dy, dx0, dx1), dy)) return true;
   }
   return false;
 }
 
-// Calls fn(tile id) for every tile the footprint touches, row by row.
+// Calls fn(tile id) for every tile the footprint touches, row by row. A box
+// of one tile is taken whole: testing it could only drop a Gaussian that
+// reaches no pixel centre, which the blend skips anyway.
 template <typename Fn>
-GS3LAM_HD void for_each_tile(const Camera& cam, const Footprint& f, Fn&& fn) {
+GS3LAM_HD void for_each_tile(const Camera& cam, Footprint f, Fn&& fn) {
   const int tiles_x = cam.tiles_x();
+  if (f.rect.x0 == f.rect.x1 && f.rect.y0 == f.rect.y1) {
+    fn(f.rect.y0 * tiles_x + f.rect.x0);
+    return;
+  }
+  f.b_over_a = f.conic.b / f.conic.a;
+  f.b_over_c = f.conic.b / f.conic.c;
   for (int ty = f.rect.y0; ty <= f.rect.y1; ++ty) {
     const float y0 = fmaxf(static_cast<float>(ty * kTileSize), f.py0);
     const float y1 = fminf(static_cast<float>(ty * kTileSize + kTileSize - 1), f.py1);

@@ -125,8 +125,8 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
     )
     native().bin_gaussians_cpu(
         proj.means2d.shape[0], _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), cam.width, cam.height, n_isect,
-        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
+        _ptr(proj.depths), _ptr(proj.radii), _ptr(proj.tiles_touched), cam.width, cam.height,
+        n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
     )  # fmt: skip
     return bins
 
