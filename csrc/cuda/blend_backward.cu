@@ -126,12 +126,12 @@ __global__ void __launch_bounds__(kBlockPixels)
         }
       }
 #pragma unroll
-      for (int base = 0; base < kPadded; base += kChunk) {
+      for (int part = 0; part < kPadded / kChunk; ++part) {
         float chunk[kChunk];
 #pragma unroll
-        for (int j = 0; j < kChunk; ++j) chunk[j] = v[base + j];
+        for (int j = 0; j < kChunk; ++j) chunk[j] = v[part * kChunk + j];
         const float sum = warp_reduce_scatter<kChunk>(chunk, lane);
-        const int c = base + reduce_scatter_component<kChunk>(lane);
+        const int c = part * kChunk + reduce_scatter_component<kChunk>(lane);
         if (lane < kChunk && c < kGrads && sum != 0.0f) atomicAdd(&sums[k][c], sum);
       }
     }

@@ -35,21 +35,33 @@ __device__ __forceinline__ T warp_sum(T v) {
 // Warp sums of M values at once (M a power of two <= 32): each halving step
 // trades half of the vector with the partner lane, so M sums cost M - 1
 // shuffles (plus 5 - log2(M) for the lanes left over) instead of 5 M. Lane l
-// returns the sum of component reduce_scatter_component<M>(l).
+// returns the sum of component reduce_scatter_component<M>(l). The steps are
+// templates so every index is a compile-time constant (the vector stays in
+// registers).
+template <int M, int Half>
+struct ReduceScatterStep {
+  static __device__ __forceinline__ void run(float (&v)[M], int lane) {
+    constexpr int kBit = M / (2 * Half);  // steps use lane bits 0, 1, 2, ...
+    const bool upper = (lane & kBit) != 0;
+#pragma unroll
+    for (int j = 0; j < Half; ++j) {
+      const float send = upper ? v[j] : v[j + Half];
+      const float keep = upper ? v[j + Half] : v[j];
+      v[j] = keep + __shfl_xor_sync(0xffffffffu, send, kBit);
+    }
+    ReduceScatterStep<M, Half / 2>::run(v, lane);
+  }
+};
+
+template <int M>
+struct ReduceScatterStep<M, 0> {
+  static __device__ __forceinline__ void run(float (&)[M], int) {}
+};
+
 template <int M>
 __device__ __forceinline__ float warp_reduce_scatter(float (&v)[M], int lane) {
   static_assert(M >= 1 && M <= 32 && (M & (M - 1)) == 0, "M must be a power of two <= 32");
-#pragma unroll
-  for (int step = 0; (M >> step) > 1; ++step) {
-    const int half = M >> (step + 1);
-    const bool upper = (lane >> step) & 1;
-#pragma unroll
-    for (int j = 0; j < half; ++j) {
-      const float send = upper ? v[j] : v[j + half];
-      const float keep = upper ? v[j + half] : v[j];
-      v[j] = keep + __shfl_xor_sync(0xffffffffu, send, 1 << step);
-    }
-  }
+  ReduceScatterStep<M, M / 2>::run(v, lane);
   float s = v[0];
 #pragma unroll
   for (int bit = M; bit < 32; bit <<= 1) s += __shfl_xor_sync(0xffffffffu, s, bit);

@@ -151,7 +151,7 @@ def track_frame(
     elapsed = time.perf_counter() - start
     w2c_best = pose_matrix(best_q, best_t).detach().to(torch.float64)
     return TrackingResult(
-        c2w=invert_rigid(w2c_best),
+        c2w=invert_rigid(w2c_best).cpu(),  # poses are kept on the host, like frame 0's
         best_loss=best_value,
         first_loss=first_value,
         seconds_per_iteration=elapsed / max(1, s.iterations),

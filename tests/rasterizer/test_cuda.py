@@ -209,7 +209,7 @@ def test_non_finite_appearance_is_reported_on_cuda(name, value):
     scene = random_scene(50, seed=0, isotropic=True)
     leaves = {k: v.cuda() for k, v in scene.leaves(torch.float32).items()}
     leaves[name] = leaves[name].clone()
-    leaves[name].view(-1)[7] = value
+    leaves[name].view(-1)[-1] = value
     with pytest.raises(ValueError, match=name):
         gs3lam.rasterize(
             leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
