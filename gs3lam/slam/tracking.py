@@ -144,14 +144,14 @@ def track_frame(
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
-    # The one host read of the frame.
-    best_value, first_value, skipped_value = torch.stack(
-        [best_loss, first_loss, skipped.to(best_loss.dtype)]
-    ).tolist()
+    # The one host read of the frame: the pose (kept on the host, like frame 0's) and the losses.
+    c2w_best = invert_rigid(pose_matrix(best_q, best_t).detach().to(torch.float64))
+    scalars = torch.stack([best_loss, first_loss, skipped.to(best_loss.dtype)]).to(torch.float64)
+    host = torch.cat([c2w_best.reshape(-1), scalars]).tolist()
+    best_value, first_value, skipped_value = host[16:]
     elapsed = time.perf_counter() - start
-    w2c_best = pose_matrix(best_q, best_t).detach().to(torch.float64)
     return TrackingResult(
-        c2w=invert_rigid(w2c_best).cpu(),  # poses are kept on the host, like frame 0's
+        c2w=torch.tensor(host[:16], dtype=torch.float64).reshape(4, 4),
         best_loss=best_value,
         first_loss=first_value,
         seconds_per_iteration=elapsed / max(1, s.iterations),
