@@ -83,3 +83,72 @@ class RGBDSequence(ABC):
     def num_classes(self) -> int:
         names = self.class_names
         return 0 if names is None else len(names)
+
+
+class WrappedSequence(RGBDSequence):
+    """A sequence built on `base` (a frame selection, relabelling, ...): everything it
+    does not override comes from the base."""
+
+    def __init__(self, base: RGBDSequence):
+        self.base = base
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802
+        return self.base.K
+
+    @property
+    def width(self) -> int:
+        return self.base.width
+
+    @property
+    def height(self) -> int:
+        return self.base.height
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, i: int) -> RGBDFrame:
+        return self.base[i]
+
+    def frame_name(self, i: int) -> str:
+        return self.base.frame_name(i)
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self.base.known_bad_frames()
+
+    @property
+    def class_names(self) -> list[str] | None:
+        return self.base.class_names
+
+    @property
+    def class_colors(self) -> np.ndarray | None:
+        return self.base.class_colors
+
+    @property
+    def ignore_index(self) -> int | None:
+        return self.base.ignore_index
+
+
+class FixedCameraSequence(RGBDSequence):
+    """A file-based sequence whose loader sets the intrinsics (`_K`, `_width`, `_height`)
+    and the frames found unusable at open time (`_bad`) once, when it opens."""
+
+    _K: np.ndarray
+    _width: int
+    _height: int
+    _bad: dict[int, str]
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802
+        return self._K
+
+    @property
+    def width(self) -> int:
+        return self._width
+
+    @property
+    def height(self) -> int:
+        return self._height
+
+    def known_bad_frames(self) -> dict[int, str]:
+        return self._bad

@@ -13,12 +13,12 @@ import logging
 import numpy as np
 
 from gs3lam.config import DataConfig
-from gs3lam.datasets.base import RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import RGBDFrame, RGBDSequence, WrappedSequence
 
 logger = logging.getLogger(__name__)
 
 
-class Subsequence(RGBDSequence):
+class Subsequence(WrappedSequence):
     """Frames first..last (inclusive, -1 = to the end) every `stride`, renumbered from 0,
     with `crop` pixels cut from each side, then optionally resized to (width, height), and
     with depth beyond `depth_trunc` dropped."""
@@ -42,7 +42,7 @@ class Subsequence(RGBDSequence):
         if 2 * crop >= min(base.width, base.height):
             raise ValueError(f"data.crop={crop} leaves nothing of the {base.width}x{base.height} "
                              "frames")  # fmt: skip
-        self.base = base
+        super().__init__(base)
         self.indices = list(range(first, min(last, n - 1) + 1, stride))
         self.crop = crop
         self.cropped = (base.width - 2 * crop, base.height - 2 * crop)
@@ -107,18 +107,6 @@ class Subsequence(RGBDSequence):
             None if labels is None else np.ascontiguousarray(labels),
             f.timestamp,
         )
-
-    @property
-    def class_names(self):
-        return self.base.class_names
-
-    @property
-    def class_colors(self):
-        return self.base.class_colors
-
-    @property
-    def ignore_index(self):
-        return self.base.ignore_index
 
 
 def _open_format(data: DataConfig) -> RGBDSequence:

@@ -24,9 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
 from gs3lam.datasets.camera import Undistorter, read_camera
-from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_labels, read_rgb
+from gs3lam.datasets.images import (
+    check_rigid,
+    check_size,
+    read_labels,
+    read_rgbd,
+)
 from gs3lam.datasets.labels import LabelMap, read_label_map
 from gs3lam.datasets.poses import poses_at, read_pose_file
 from gs3lam.datasets.timestamps import associate, numeric_stems
@@ -50,7 +55,7 @@ def _images(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
     return files
 
 
-class FolderSequence(RGBDSequence):
+class FolderSequence(FixedCameraSequence):
     def __init__(
         self,
         root: str | Path,
@@ -64,6 +69,7 @@ class FolderSequence(RGBDSequence):
         if not self.root.is_dir():
             raise ValueError(f"data.root={root}: no such folder")
         self.camera = read_camera(camera if camera is not None else self.root / "camera.yaml")
+        self._K, self._width, self._height = self.camera.K, self.camera.width, self.camera.height
         scale = depth_scale or self.camera.depth_scale
         if scale is None:
             raise ValueError(f"{self.root / 'camera.yaml'}: give depth_scale (raw depth units "
@@ -151,34 +157,16 @@ class FolderSequence(RGBDSequence):
                 return read_label_map(self.root / name)
         return None
 
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self.camera.K
-
-    @property
-    def width(self) -> int:
-        return self.camera.width
-
-    @property
-    def height(self) -> int:
-        return self.camera.height
-
     def __len__(self) -> int:
         return len(self.colors)
 
     def frame_name(self, i: int) -> str:
         return self.colors[i].stem
 
-    def known_bad_frames(self) -> dict[int, str]:
-        return self._bad
-
     def __getitem__(self, i: int) -> RGBDFrame:
         if i in self._bad:
             raise FrameError(self._bad[i])
-        rgb = read_rgb(self.colors[i])
-        depth = read_depth(self.depths[i], self.scale)
-        check_size(self.colors[i], rgb, self.width, self.height)
-        check_size(self.depths[i], depth, self.width, self.height)
+        rgb, depth = read_rgbd(self.colors[i], self.depths[i], self.scale, self.width, self.height)
         labels = None
         if self.label_dir.is_dir():
             path = self.label_dir / f"{self.colors[i].stem}.png"

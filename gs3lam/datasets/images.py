@@ -141,3 +141,20 @@ def require_files(paths: Iterable[Path], what: str) -> None:
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
         raise ValueError(f"{missing[0]}: missing {what}{more}")
+
+
+def read_rgbd(
+    color_path: Path,
+    depth_path: Path,
+    scale: float,
+    width: int,
+    height: int,
+    invalid_values: tuple[int, ...] = (0,),
+) -> tuple[np.ndarray, np.ndarray]:
+    """One frame's colour and depth (see read_rgb, read_depth), both checked to be width x
+    height; a FrameError names the file otherwise."""
+    rgb = read_rgb(color_path)
+    depth = read_depth(depth_path, scale, invalid_values)
+    check_size(color_path, rgb, width, height)
+    check_size(depth_path, depth, width, height)
+    return rgb, depth

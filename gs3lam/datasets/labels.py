@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence, WrappedSequence
 from gs3lam.datasets.images import read_labels
 
 logger = logging.getLogger(__name__)
@@ -135,7 +135,7 @@ def read_scannet_tsv(path: Path) -> LabelMap:
     return LabelMap(tuple(names), None, 0, remap)
 
 
-class Relabelled(RGBDSequence):
+class Relabelled(WrappedSequence):
     """A sequence with its labels remapped, replaced by pseudo-labels or checked for range.
 
     Ids must lie in [0, K) or equal the ignore index; anything else is a FrameError naming the
@@ -148,7 +148,7 @@ class Relabelled(RGBDSequence):
         label_map: LabelMap | None = None,
         label_dir: str | Path | None = None,
     ):
-        self.base = base
+        super().__init__(base)
         self.map = label_map
         self.label_dir = None if label_dir is None else Path(label_dir)
         self._bad = dict(base.known_bad_frames())
@@ -180,24 +180,6 @@ class Relabelled(RGBDSequence):
 
     def _pseudo_path(self, i: int) -> Path:
         return self.label_dir / f"{self.base.frame_name(i)}.png"
-
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self.base.K
-
-    @property
-    def width(self) -> int:
-        return self.base.width
-
-    @property
-    def height(self) -> int:
-        return self.base.height
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def frame_name(self, i: int) -> str:
-        return self.base.frame_name(i)
 
     def known_bad_frames(self) -> dict[int, str]:
         return self._bad

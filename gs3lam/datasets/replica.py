@@ -18,10 +18,9 @@ from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
 from gs3lam.datasets.images import (
     check_rigid,
     check_size,
-    read_depth,
     read_labels,
     read_numbers,
-    read_rgb,
+    read_rgbd,
 )
 
 DEFAULT_CAMERA = {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
@@ -144,10 +143,7 @@ class ReplicaSequence(RGBDSequence):
     def __getitem__(self, i: int) -> RGBDFrame:
         if i in self._bad:
             raise FrameError(self._bad[i])
-        rgb = read_rgb(self.colors[i])
-        depth = read_depth(self.depths[i], self.scale)
-        check_size(self.colors[i], rgb, self.width, self.height)
-        check_size(self.depths[i], depth, self.width, self.height)
+        rgb, depth = read_rgbd(self.colors[i], self.depths[i], self.scale, self.width, self.height)
         labels = None
         if self.label_dir is not None:
             path = self._label_path(i)

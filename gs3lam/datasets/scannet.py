@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
 from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_labels, read_rgb
 from gs3lam.datasets.labels import LabelMap, read_scannet_tsv
 
@@ -59,7 +59,7 @@ def _size(path: Path) -> tuple[int, int]:
     return img.shape[1], img.shape[0]
 
 
-class ScanNetSequence(RGBDSequence):
+class ScanNetSequence(FixedCameraSequence):
     def __init__(self, root: str | Path, depth_scale: float | None = None):
         self.root = Path(root)
         if not self.root.is_dir():
@@ -146,26 +146,11 @@ class ScanNetSequence(RGBDSequence):
                            lost[0])  # fmt: skip
         return poses
 
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self._K
-
-    @property
-    def width(self) -> int:
-        return self._width
-
-    @property
-    def height(self) -> int:
-        return self._height
-
     def __len__(self) -> int:
         return len(self.ids)
 
     def frame_name(self, i: int) -> str:
         return str(self.ids[i])
-
-    def known_bad_frames(self) -> dict[int, str]:
-        return self._bad
 
     def _to_depth_size(self, path: Path, image: np.ndarray, interpolation: str) -> np.ndarray:
         import cv2

@@ -8,13 +8,18 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
-from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_matrix, read_rgb
+from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
+from gs3lam.datasets.images import (
+    check_rigid,
+    read_matrix,
+    read_rgb,
+    read_rgbd,
+)
 
 DEFAULT_K = np.array([[585.0, 0, 320.0], [0, 585.0, 240.0], [0, 0, 1]])
 
 
-class SevenScenesSequence(RGBDSequence):
+class SevenScenesSequence(FixedCameraSequence):
     def __init__(self, root: str | Path, depth_scale: float | None = None):
         self.root = Path(root)
         if not self.root.is_dir():
@@ -38,24 +43,9 @@ class SevenScenesSequence(RGBDSequence):
     def frame_name(self, i: int) -> str:
         return self.colors[i].name.split(".")[0]
 
-    def known_bad_frames(self) -> dict[int, str]:
-        return self._bad
-
     def _path(self, i: int, suffix: str) -> Path:
         """frame-000012.color.jpg -> frame-000012<suffix>."""
         return self.root / f"{self.colors[i].name.split('.')[0]}{suffix}"
-
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self._K
-
-    @property
-    def width(self) -> int:
-        return self._width
-
-    @property
-    def height(self) -> int:
-        return self._height
 
     def __len__(self) -> int:
         return len(self.colors)
@@ -63,11 +53,8 @@ class SevenScenesSequence(RGBDSequence):
     def __getitem__(self, i: int) -> RGBDFrame:
         if i in self._bad:
             raise FrameError(self._bad[i])
-        rgb = read_rgb(self.colors[i])
-        depth_path = self._path(i, ".depth.png")
-        depth = read_depth(depth_path, self.scale, invalid_values=(0, 65535))
-        check_size(self.colors[i], rgb, self.width, self.height)
-        check_size(depth_path, depth, self.width, self.height)
+        rgb, depth = read_rgbd(self.colors[i], self._path(i, ".depth.png"), self.scale, self.width,
+                               self.height, invalid_values=(0, 65535))  # fmt: skip
         pose_path = self._path(i, ".pose.txt")
         pose = None
         if pose_path.is_file():

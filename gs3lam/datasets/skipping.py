@@ -15,16 +15,14 @@ import logging
 from collections import OrderedDict
 from dataclasses import replace
 
-import numpy as np
-
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence, WrappedSequence
 
 logger = logging.getLogger(__name__)
 
 
-class SkipBadFrames(RGBDSequence):
+class SkipBadFrames(WrappedSequence):
     def __init__(self, base: RGBDSequence):
-        self.base = base
+        super().__init__(base)
         bad = base.known_bad_frames()
         for i in sorted(bad):
             logger.warning("skipping frame %d: %s", i, bad[i])
@@ -63,29 +61,8 @@ class SkipBadFrames(RGBDSequence):
         frame = self._cache[i] if i in self._cache else self.base[self.indices[i]]
         return replace(frame, index=i)
 
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self.base.K
-
-    @property
-    def width(self) -> int:
-        return self.base.width
-
-    @property
-    def height(self) -> int:
-        return self.base.height
+    def known_bad_frames(self) -> dict[int, str]:
+        return {}  # skipped, not reported
 
     def frame_name(self, i: int) -> str:
         return self.base.frame_name(self.indices[i])
-
-    @property
-    def class_names(self):
-        return self.base.class_names
-
-    @property
-    def class_colors(self):
-        return self.base.class_colors
-
-    @property
-    def ignore_index(self):
-        return self.base.ignore_index

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FrameError, RGBDFrame, RGBDSequence
+from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
 from gs3lam.datasets.camera import Camera, Undistorter, read_camera
-from gs3lam.datasets.images import check_rigid, check_size, read_depth, read_rgb
+from gs3lam.datasets.images import check_rigid, read_rgbd
 from gs3lam.datasets.poses import poses_at, read_pose_file
 from gs3lam.datasets.timestamps import associate, read_file_list
 
@@ -50,7 +50,7 @@ def default_camera(root: Path) -> Camera:
     return Camera(fx, fy, cx, cy, 640, 480, DEPTH_SCALE)
 
 
-class TUMSequence(RGBDSequence):
+class TUMSequence(FixedCameraSequence):
     def __init__(
         self,
         root: str | Path,
@@ -65,6 +65,7 @@ class TUMSequence(RGBDSequence):
         if camera is None and (self.root / "camera.yaml").is_file():
             camera = self.root / "camera.yaml"
         self.camera = default_camera(self.root) if camera is None else read_camera(camera)
+        self._K, self._width, self._height = self.camera.K, self.camera.width, self.camera.height
         self.scale = float(depth_scale or self.camera.depth_scale or DEPTH_SCALE)
         self._undistort = Undistorter(self.camera) if self.camera.distorted else None
         rgb_t, rgb_names = read_file_list(self.root / "rgb.txt")
@@ -98,34 +99,16 @@ class TUMSequence(RGBDSequence):
                 logger.info("TUM %s: %d of %d frames have no ground-truth pose within %g s",
                             root, missing, len(self.poses), time_tolerance)  # fmt: skip
 
-    @property
-    def K(self) -> np.ndarray:  # noqa: N802
-        return self.camera.K
-
-    @property
-    def width(self) -> int:
-        return self.camera.width
-
-    @property
-    def height(self) -> int:
-        return self.camera.height
-
     def __len__(self) -> int:
         return len(self.colors)
 
     def frame_name(self, i: int) -> str:
         return self.colors[i].stem
 
-    def known_bad_frames(self) -> dict[int, str]:
-        return self._bad
-
     def __getitem__(self, i: int) -> RGBDFrame:
         if i in self._bad:
             raise FrameError(self._bad[i])
-        rgb = read_rgb(self.colors[i])
-        depth = read_depth(self.depths[i], self.scale)
-        check_size(self.colors[i], rgb, self.width, self.height)
-        check_size(self.depths[i], depth, self.width, self.height)
+        rgb, depth = read_rgbd(self.colors[i], self.depths[i], self.scale, self.width, self.height)
         if self._undistort is not None:
             rgb, depth = self._undistort.rgb(rgb), self._undistort.depth(depth)
         pose = self.poses[i]
