@@ -1,6 +1,7 @@
 #include "../core/blend_backward.h"
 
 #include <algorithm>
+#include <memory>
 #include <vector>
 
 #include "parallel.h"
@@ -154,18 +155,24 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   const double per_thread = static_cast<double>(std::max<int64_t>(n, 1)) * stride * sizeof(float);
   const int threads =
       std::max(1, std::min(num_threads, static_cast<int>(kBufferBudgetBytes / per_thread)));
-  std::vector<float> buffers(static_cast<size_t>(threads) * n * stride, 0.0f);
+  // Left uninitialised here and zeroed by the team in parallel (each thread
+  // first-touches its own buffer when the team is complete), instead of one
+  // thread clearing them all.
+  const size_t per_buffer = static_cast<size_t>(n) * stride;
+  std::unique_ptr<float[]> buffers(new float[static_cast<size_t>(threads) * per_buffer]);
   std::vector<double> bg_partial(static_cast<size_t>(threads) * 3, 0.0);
 
 #pragma omp parallel num_threads(threads)
   {
     const int me = thread_index();
+#pragma omp for schedule(static, 1)
+    for (int t = 0; t < threads; ++t) std::fill_n(buffers.get() + t * per_buffer, per_buffer, 0.0f);
     BackwardScratch scratch;
     scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
     scratch.vals.resize(n_ch);
     scratch.d_vals.resize(n_ch);
     for (double& v : scratch.background) v = 0.0;
-    float* grads = buffers.data() + static_cast<size_t>(me) * n * stride;
+    float* grads = buffers.get() + me * per_buffer;
 #pragma omp for schedule(static, 1)
     for (int64_t tile = 0; tile < n_tiles; ++tile)
       blend_tile_backward(cam, in, transmittance, n_contrib, up, out.geometry_only, tile, stride,
@@ -176,9 +183,9 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   // Reduce into thread 0's buffer, in thread order.
 #pragma omp parallel for schedule(static) num_threads(num_threads)
   for (int64_t i = 0; i < n; ++i) {
-    float* s = buffers.data() + static_cast<size_t>(i) * stride;
+    float* s = buffers.get() + static_cast<size_t>(i) * stride;
     for (int t = 1; t < threads; ++t) {
-      const float* slot = buffers.data() + (static_cast<size_t>(t) * n + i) * stride;
+      const float* slot = buffers.get() + t * per_buffer + static_cast<size_t>(i) * stride;
       for (int c = 0; c < stride; ++c) s[c] += slot[c];
     }
     out.means2d[2 * i] = s[kSlotMean];
