@@ -73,35 +73,15 @@ def main() -> None:
         lambda: stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
     )
     ups = [torch.randn_like(x) for x in (bl.color, bl.features, bl.depth, bl.transmittance)]
-    g2, res["blend backward"] = timed(
-        lambda: stages.blend_backward(
-            proj,
-            bins,
-            s.opacities,
-            s.colors,
-            s.features,
-            bg,
-            bl.transmittance,
-            bl.n_contrib,
-            *ups,
-            cam,
-        )
-    )
-    _, res["blend backward (pose only)"] = timed(
-        lambda: stages.blend_backward(
-            proj,
-            bins,
-            s.opacities,
-            s.colors,
-            s.features,
-            bg,
-            bl.transmittance,
-            bl.n_contrib,
-            *ups,
-            cam,
-            geometry_only=True,
-        )
-    )
+
+    def blend_backward(geometry_only: bool):
+        return stages.blend_backward(
+            proj, bins, s.opacities, s.colors, s.features, bg, bl.transmittance, bl.n_contrib,
+            *ups, cam, geometry_only=geometry_only,
+        )  # fmt: skip
+
+    g2, res["blend backward"] = timed(lambda: blend_backward(False))
+    _, res["blend backward (pose only)"] = timed(lambda: blend_backward(True))
     _, res["project backward"] = timed(
         lambda: stages.project_backward(s.means, s.quats, s.scales, cam, proj, g2)
     )

@@ -152,3 +152,26 @@ class FixedCameraSequence(RGBDSequence):
 
     def known_bad_frames(self) -> dict[int, str]:
         return self._bad
+
+
+class ColorDepthFiles(FixedCameraSequence):
+    """A FixedCameraSequence whose frame i is the colour image `colors[i]` and the depth
+    image `depths[i]` (raw units / `scale`), named after the colour file."""
+
+    colors: list
+    depths: list
+    scale: float
+
+    def __len__(self) -> int:
+        return len(self.colors)
+
+    def frame_name(self, i: int) -> str:
+        return self.colors[i].stem
+
+    def read_color_depth(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame i's checked colour and depth; a FrameError for a frame known to be bad."""
+        from gs3lam.datasets.images import read_rgbd  # images imports this module
+
+        if i in self._bad:
+            raise FrameError(self._bad[i])
+        return read_rgbd(self.colors[i], self.depths[i], self.scale, self._width, self._height)

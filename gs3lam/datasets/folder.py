@@ -24,13 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
+from gs3lam.datasets.base import ColorDepthFiles, FrameError, RGBDFrame
 from gs3lam.datasets.camera import Undistorter, read_camera
 from gs3lam.datasets.images import (
     check_rigid,
     check_size,
     read_labels,
-    read_rgbd,
 )
 from gs3lam.datasets.labels import LabelMap, read_label_map
 from gs3lam.datasets.poses import poses_at, read_pose_file
@@ -55,7 +54,7 @@ def _images(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
     return files
 
 
-class FolderSequence(FixedCameraSequence):
+class FolderSequence(ColorDepthFiles):
     def __init__(
         self,
         root: str | Path,
@@ -157,16 +156,8 @@ class FolderSequence(FixedCameraSequence):
                 return read_label_map(self.root / name)
         return None
 
-    def __len__(self) -> int:
-        return len(self.colors)
-
-    def frame_name(self, i: int) -> str:
-        return self.colors[i].stem
-
     def __getitem__(self, i: int) -> RGBDFrame:
-        if i in self._bad:
-            raise FrameError(self._bad[i])
-        rgb, depth = read_rgbd(self.colors[i], self.depths[i], self.scale, self.width, self.height)
+        rgb, depth = self.read_color_depth(i)
         labels = None
         if self.label_dir.is_dir():
             path = self.label_dir / f"{self.colors[i].stem}.png"

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gs3lam.datasets.base import FixedCameraSequence, FrameError, RGBDFrame
+from gs3lam.datasets.base import ColorDepthFiles, RGBDFrame
 from gs3lam.datasets.camera import Camera, Undistorter, read_camera
-from gs3lam.datasets.images import check_rigid, read_rgbd
+from gs3lam.datasets.images import check_rigid
 from gs3lam.datasets.poses import poses_at, read_pose_file
 from gs3lam.datasets.timestamps import associate, read_file_list
 
@@ -50,7 +50,7 @@ def default_camera(root: Path) -> Camera:
     return Camera(fx, fy, cx, cy, 640, 480, DEPTH_SCALE)
 
 
-class TUMSequence(FixedCameraSequence):
+class TUMSequence(ColorDepthFiles):
     def __init__(
         self,
         root: str | Path,
@@ -99,16 +99,8 @@ class TUMSequence(FixedCameraSequence):
                 logger.info("TUM %s: %d of %d frames have no ground-truth pose within %g s",
                             root, missing, len(self.poses), time_tolerance)  # fmt: skip
 
-    def __len__(self) -> int:
-        return len(self.colors)
-
-    def frame_name(self, i: int) -> str:
-        return self.colors[i].stem
-
     def __getitem__(self, i: int) -> RGBDFrame:
-        if i in self._bad:
-            raise FrameError(self._bad[i])
-        rgb, depth = read_rgbd(self.colors[i], self.depths[i], self.scale, self.width, self.height)
+        rgb, depth = self.read_color_depth(i)
         if self._undistort is not None:
             rgb, depth = self._undistort.rgb(rgb), self._undistort.depth(depth)
         pose = self.poses[i]
