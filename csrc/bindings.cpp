@@ -98,7 +98,7 @@ PYBIND11_MODULE(_C, m) {
 
   m.def(
       "blend_forward_cpu",
-      [](int width, int height, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
+      [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
          Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts,
          Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
          int num_threads) {
@@ -108,7 +108,7 @@ PYBIND11_MODULE(_C, m) {
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
-        gs3lam::cpu::blend_forward(image_only_camera(width, height), in, out, num_threads);
+        gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in, out, num_threads);
       },
       nogil);
 

@@ -1,5 +1,6 @@
 #include "../core/bin.h"
 
+#include <algorithm>
 #include <stdexcept>
 #include <vector>
 
@@ -10,59 +11,69 @@ namespace gs3lam::cpu {
 
 namespace {
 
-// Visible Gaussians ordered front to back, equal depths by index: a stable
-// LSD radix sort of the 32 depth bits (8 bits per pass), starting from index
-// order.
-std::vector<int32_t> visible_by_depth(int64_t n, const float* depths, const int32_t* radii) {
-  std::vector<int32_t> ids, tmp;
-  ids.reserve(static_cast<size_t>(n));
-  for (int64_t i = 0; i < n; ++i)
-    if (radii[i] > 0) ids.push_back(static_cast<int32_t>(i));
-  tmp.resize(ids.size());
+struct DepthSortScratch {
+  std::vector<uint32_t> keys, keys_tmp;
+  std::vector<int32_t> ids_tmp;
+};
+
+// Stable LSD radix sort of ids by the bits of their depths, 8 bits a pass; a
+// pass whose digit is the same for every key (often the exponent byte) is skipped.
+void sort_by_depth(int32_t* ids, int64_t count, const float* depths, DepthSortScratch& s) {
+  s.keys.resize(static_cast<size_t>(count));
+  s.keys_tmp.resize(static_cast<size_t>(count));
+  s.ids_tmp.resize(static_cast<size_t>(count));
+  for (int64_t e = 0; e < count; ++e) s.keys[e] = depth_key_bits(depths[ids[e]]);
+  int32_t* src_ids = ids;
+  int32_t* dst_ids = s.ids_tmp.data();
+  uint32_t* src_keys = s.keys.data();
+  uint32_t* dst_keys = s.keys_tmp.data();
   for (int shift = 0; shift < 32; shift += 8) {
-    size_t count[257] = {0};
-    for (const int32_t i : ids) ++count[((depth_key_bits(depths[i]) >> shift) & 0xffu) + 1];
-    for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
-    for (const int32_t i : ids) tmp[count[(depth_key_bits(depths[i]) >> shift) & 0xffu]++] = i;
-    ids.swap(tmp);
+    int64_t start[257] = {0};
+    for (int64_t e = 0; e < count; ++e) ++start[((src_keys[e] >> shift) & 0xffu) + 1];
+    if (count == 0 || start[((src_keys[0] >> shift) & 0xffu) + 1] == count) continue;
+    for (int d = 0; d < 256; ++d) start[d + 1] += start[d];
+    for (int64_t e = 0; e < count; ++e) {
+      const int64_t at = start[(src_keys[e] >> shift) & 0xffu]++;
+      dst_keys[at] = src_keys[e];
+      dst_ids[at] = src_ids[e];
+    }
+    std::swap(src_keys, dst_keys);
+    std::swap(src_ids, dst_ids);
   }
-  return ids;
+  if (src_ids != ids) std::copy(src_ids, src_ids + count, ids);
 }
 
 }  // namespace
 
-// One depth sort of the Gaussians, then a counting sort by tile that keeps
-// that order: every tile list comes out front to back. Threads own contiguous
-// chunks of the depth order (static schedule) and write after lower threads,
-// so the result does not depend on timing. Each footprint's tiles are found
-// once, kept in depth order, then scattered.
+// Gaussians are binned in index order (their inputs are read sequentially;
+// reading them in depth order, i.e. at random, cost most of this stage), then
+// each tile's list is sorted front to back, equal depths by index. Threads own
+// contiguous index chunks (static schedule) and write after lower threads, so
+// the result does not depend on timing.
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
                    const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
-  const std::vector<int32_t> order = visible_by_depth(n, depths, radii);
-  const int64_t n_visible = static_cast<int64_t>(order.size());
-  auto footprint_of = [&](int32_t i) {
-    const Sym2 conic{conics[3 * i], conics[3 * i + 1], conics[3 * i + 2]};
-    return footprint(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, conic, opacities[i], radii[i]);
-  };
-  // Entry k of the depth order owns tiles [first[k], first[k + 1]) of `tiles`.
-  std::vector<int64_t> first(static_cast<size_t>(n_visible) + 1, 0);
+  // Gaussian i owns entries [first[i], first[i + 1]) of `tiles`.
+  std::vector<int64_t> first(static_cast<size_t>(n) + 1, 0);
+  for (int64_t i = 0; i < n; ++i) first[i + 1] = first[i] + (radii[i] > 0 ? tiles_touched[i] : 0);
+  if (first[n] != n_isect) throw std::runtime_error("bin_gaussians: intersection count mismatch");
   std::vector<int32_t> tiles(static_cast<size_t>(n_isect));
   std::vector<int64_t> counts(static_cast<size_t>(num_threads) * n_tiles, 0);
-  for (int64_t k = 0; k < n_visible; ++k) first[k + 1] = first[k] + tiles_touched[order[k]];
-  if (first[n_visible] != n_isect)
-    throw std::runtime_error("bin_gaussians: intersection count mismatch");
   bool consistent = true;
 #pragma omp parallel num_threads(num_threads) reduction(&& : consistent)
   {
     int64_t* mine = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t k = 0; k < n_visible; ++k) {
+    for (int64_t i = 0; i < n; ++i) {
+      if (radii[i] <= 0) continue;
       // The projection counted these very tiles; never write past them.
-      int32_t* t = tiles.data() + first[k];
-      int32_t* const stop = tiles.data() + first[k + 1];
-      for_each_tile(cam, footprint_of(order[k]), [&](int tile) {
+      int32_t* t = tiles.data() + first[i];
+      int32_t* const stop = tiles.data() + first[i + 1];
+      const Sym2 conic{conics[3 * i], conics[3 * i + 1], conics[3 * i + 2]};
+      const Footprint f =
+          footprint(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, conic, opacities[i], radii[i]);
+      for_each_tile(cam, f, [&](int tile) {
         if (t == stop) return;
         *t++ = tile;
         ++mine[tile];
@@ -86,9 +97,19 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
   {
     int64_t* cursor = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t k = 0; k < n_visible; ++k)
-      for (int64_t e = first[k]; e < first[k + 1]; ++e)
-        out.sorted_ids[cursor[tiles[e]]++] = order[k];
+    for (int64_t i = 0; i < n; ++i)
+      for (int64_t e = first[i]; e < first[i + 1]; ++e)
+        out.sorted_ids[cursor[tiles[e]]++] = static_cast<int32_t>(i);
+  }
+  // Front to back within each tile; the lists are in index order, so a stable
+  // sort by depth breaks ties by index.
+#pragma omp parallel num_threads(num_threads)
+  {
+    DepthSortScratch scratch;
+#pragma omp for schedule(dynamic, 4)
+    for (int64_t t = 0; t < n_tiles; ++t)
+      sort_by_depth(out.sorted_ids + out.tile_starts[t],
+                    out.tile_starts[t + 1] - out.tile_starts[t], depths, scratch);
   }
 }
 

@@ -10,7 +10,6 @@ namespace {
 
 struct ForwardScratch {
   std::vector<float> acc;   // [256, n_ch] blended channels per pixel
-  std::vector<float> vals;  // [n_ch] channels of the current Gaussian
   float T[kTilePixels];
   int32_t last[kTilePixels];
   uint32_t row_active[kTileSize];  // bit lx: pixel still taking Gaussians
@@ -21,7 +20,8 @@ struct ForwardScratch {
 // per tile. Per row, alphas are computed for all 16 pixels at once (vectorised)
 // and bit masks then visit only active, contributing pixels.
 GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
-                                   const BlendOutputs& out, int64_t tile, ForwardScratch& s) {
+                                   const PackedGaussians& packed, const BlendOutputs& out,
+                                   int64_t tile, ForwardScratch& s) {
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
@@ -34,14 +34,13 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
   int active = b.w * b.h;
   const int64_t begin = in.tile_starts[tile], end = in.tile_starts[tile + 1];
   for (int64_t k = begin; k < end && active > 0; ++k) {
-    if (k + kPrefetchDistance < end) prefetch_gaussian(in, in.sorted_ids[k + kPrefetchDistance]);
+    if (k + kPrefetchDistance < end) packed.prefetch(in.sorted_ids[k + kPrefetchDistance]);
     const int32_t g = in.sorted_ids[k];
-    const TileGaussian tg = load_tile_gaussian(in, b, g);
+    const TileGaussian tg = load_tile_gaussian(packed, b, g);
     const float u = tg.u, v = tg.v, opacity = tg.opacity;
     const Sym2 conic = tg.conic;
     const LocalRange& l = tg.range;
     const uint32_t span = tg.span;
-    bool gathered = false;
     for (int ly = l.ly0; ly < l.ly1; ++ly) {
       uint32_t todo = s.row_active[ly] & span;
       if (!todo) continue;
@@ -58,13 +57,9 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
           --active;
           continue;
         }
-        if (!gathered) {
-          gather_channels(in, g, s.vals.data());
-          gathered = true;
-        }
         const float w = alpha * s.T[p];
         float* a = s.acc.data() + static_cast<size_t>(p) * n_ch;
-        for (int c = 0; c < n_ch; ++c) a[c] += w * s.vals[c];
+        for (int c = 0; c < n_ch; ++c) a[c] += w * tg.vals[c];
         s.T[p] = next_T;
         s.last[p] = static_cast<int32_t>(k - begin + 1);
       }
@@ -85,16 +80,16 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
 
 }  // namespace
 
-void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out,
+void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, const BlendOutputs& out,
                    int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
+  const PackedGaussians packed(in, n, num_threads);
 #pragma omp parallel num_threads(num_threads)
   {
     ForwardScratch scratch;
     scratch.acc.resize(static_cast<size_t>(kTilePixels) * blend_channels(in));
-    scratch.vals.resize(blend_channels(in));
 #pragma omp for schedule(dynamic, 1)
-    for (int64_t tile = 0; tile < n_tiles; ++tile) blend_tile(cam, in, out, tile, scratch);
+    for (int64_t tile = 0; tile < n_tiles; ++tile) blend_tile(cam, in, packed, out, tile, scratch);
   }
 }
 

@@ -21,7 +21,7 @@ constexpr double kBufferBudgetBytes = 1024.0 * 1024.0 * 1024.0;
 
 struct BackwardScratch {
   std::vector<float> up_ch;  // [256, n_ch] dL/d(channel) per pixel
-  std::vector<float> vals, d_vals;
+  std::vector<float> d_vals;
   float T[kTilePixels], T_final[kTilePixels], alpha_minus_bg[kTilePixels];
   // dL/d(channels) . (blend of the channels behind the current entry): all the
   // backward needs of that blend, so it is kept as one number per pixel.
@@ -36,6 +36,7 @@ struct BackwardScratch {
 // One tile, back to front over its list, Gaussians outer and pixels inner;
 // the transmittance is recovered by division (T_before = T_after / (1 - alpha)).
 GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
+                                            const PackedGaussians& packed,
                                             const float* transmittance, const int32_t* n_contrib,
                                             const BlendGradients& up, bool geometry_only,
                                             int64_t tile, int stride, float* grads,
@@ -75,9 +76,14 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
       const int p = s.order[next_join];
       s.row_active[p / kTileSize] |= 1u << (p % kTileSize);
     }
-    if (k >= kPrefetchDistance) prefetch_gaussian(in, in.sorted_ids[begin + k - kPrefetchDistance]);
+    if (k >= kPrefetchDistance) {
+      const int32_t ahead = in.sorted_ids[begin + k - kPrefetchDistance];
+      packed.prefetch(ahead);
+      prefetch_lines(grads + static_cast<size_t>(ahead) * stride, stride, true);
+    }
     const int32_t gid = in.sorted_ids[begin + k];
-    const TileGaussian tg = load_tile_gaussian(in, b, gid);
+    const TileGaussian tg = load_tile_gaussian(packed, b, gid);
+    const float* vals = tg.vals;
     const float u = tg.u, v = tg.v, opacity = tg.opacity;
     const Sym2 conic = tg.conic;
     const LocalRange& l = tg.range;
@@ -99,7 +105,6 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
         const float dx = static_cast<float>(b.x0 + lx) - u;
         const float alpha = s.alpha_row[lx];
         if (!touched) {
-          gather_channels(in, gid, s.vals.data());
           std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
           touched = true;
         }
@@ -113,7 +118,7 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
           for (int c = 0; c < n_ch; ++c) s.d_vals[c] += w * g[c];
         }
         float vals_dot_g = 0.0f;
-        for (int c = 0; c < n_ch; ++c) vals_dot_g += s.vals[c] * g[c];
+        for (int c = 0; c < n_ch; ++c) vals_dot_g += vals[c] * g[c];
         const float d_alpha =
             (vals_dot_g - s.behind[p]) * s.T[p] + s.alpha_minus_bg[p] * s.T_final[p] / one_minus;
         s.behind[p] = alpha * vals_dot_g + one_minus * s.behind[p];
@@ -151,7 +156,8 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
-  const int stride = kSlotChannels + n_ch;
+  // Whole cache lines per slot: a slot update touches as few lines as possible.
+  const int stride = LineAlignedFloats::round_up(kSlotChannels + n_ch);
   const double per_thread = static_cast<double>(std::max<int64_t>(n, 1)) * stride * sizeof(float);
   const int threads =
       std::max(1, std::min(num_threads, static_cast<int>(kBufferBudgetBytes / per_thread)));
@@ -159,23 +165,24 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   // first-touches its own buffer when the team is complete), instead of one
   // thread clearing them all.
   const size_t per_buffer = static_cast<size_t>(n) * stride;
-  std::unique_ptr<float[]> buffers(new float[static_cast<size_t>(threads) * per_buffer]);
+  const LineAlignedFloats buffer_lines(static_cast<size_t>(threads) * per_buffer);
+  float* const buffers = buffer_lines.data();
   std::vector<double> bg_partial(static_cast<size_t>(threads) * 3, 0.0);
+  const PackedGaussians packed(in, n, num_threads);
 
 #pragma omp parallel num_threads(threads)
   {
     const int me = thread_index();
 #pragma omp for schedule(static, 1)
-    for (int t = 0; t < threads; ++t) std::fill_n(buffers.get() + t * per_buffer, per_buffer, 0.0f);
+    for (int t = 0; t < threads; ++t) std::fill_n(buffers + t * per_buffer, per_buffer, 0.0f);
     BackwardScratch scratch;
     scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
-    scratch.vals.resize(n_ch);
     scratch.d_vals.resize(n_ch);
     for (double& v : scratch.background) v = 0.0;
-    float* grads = buffers.get() + me * per_buffer;
+    float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
     for (int64_t tile = 0; tile < n_tiles; ++tile)
-      blend_tile_backward(cam, in, transmittance, n_contrib, up, out.geometry_only, tile, stride,
+      blend_tile_backward(cam, in, packed, transmittance, n_contrib, up, out.geometry_only, tile, stride,
                           grads, scratch);
     for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
@@ -183,9 +190,9 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   // Reduce into thread 0's buffer, in thread order.
 #pragma omp parallel for schedule(static) num_threads(num_threads)
   for (int64_t i = 0; i < n; ++i) {
-    float* s = buffers.get() + static_cast<size_t>(i) * stride;
+    float* s = buffers + static_cast<size_t>(i) * stride;
     for (int t = 1; t < threads; ++t) {
-      const float* slot = buffers.get() + t * per_buffer + static_cast<size_t>(i) * stride;
+      const float* slot = buffers + t * per_buffer + static_cast<size_t>(i) * stride;
       for (int c = 0; c < stride; ++c) s[c] += slot[c];
     }
     out.means2d[2 * i] = s[kSlotMean];

@@ -16,14 +16,15 @@ void project_backward(const GaussianInputs& g, const Camera& cam, const int32_t*
                       const ProjectGradients& up, const ProjectInputGradients& out,
                       int num_threads);
 
-// One depth sort of the visible Gaussians, then a stable counting sort by tile.
+// A counting sort of the visible Gaussians by tile, then each tile's list sorted
+// front to back (equal depths by index).
 // Each Gaussian is listed in the tiles its footprint touches (core/bin.h).
 // tiles_touched: the projection's count per Gaussian (the same footprint).
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
                    const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads);
 
-void blend_forward(const Camera& cam, const BlendInputs& in, const BlendOutputs& out,
+void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, const BlendOutputs& out,
                    int num_threads);
 
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <memory>
 
 #if defined(__SSE__) || defined(__x86_64__)
 #include <immintrin.h>
@@ -28,8 +29,8 @@ constexpr int kTilePixels = kTileSize * kTileSize;
 #define GS3LAM_TILE_KERNEL
 #endif
 
-// Tile lists visit Gaussians in depth order, i.e. randomly in memory: fetch
-// the data of the Gaussian this many entries ahead.
+// Tile lists visit Gaussians in depth order: fetch the record of the Gaussian
+// this many entries ahead.
 constexpr int kPrefetchDistance = 8;
 
 struct TileBox {
@@ -118,51 +119,96 @@ inline int lowest_bit(uint32_t m) {
 #endif
 }
 
-// One Gaussian of a tile's list, as the blending passes read it.
-struct TileGaussian {
-  float u, v;  // 2D mean
-  Sym2 conic;
-  float opacity;
-  LocalRange range;  // its pixels in this tile
-  uint32_t span;     // column bits of range
-};
-
-inline TileGaussian load_tile_gaussian(const BlendInputs& in, const TileBox& b, int32_t g) {
-  TileGaussian t;
-  t.u = in.means2d[2 * g];
-  t.v = in.means2d[2 * g + 1];
-  t.conic = {in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]};
-  t.opacity = in.opacities[g];
-  t.range = gaussian_range(b, t.u, t.v, in.radii[g], t.conic, t.opacity);
-  t.span = column_mask(t.range);
-  return t;
-}
-
 // Channels blended with the same weights: color (3), depth (1), features (C).
 inline int blend_channels(const BlendInputs& in) {
   return 4 + in.n_features;
 }
 
-inline void gather_channels(const BlendInputs& in, int32_t g, float* vals) {
-  vals[0] = in.colors[3 * g];
-  vals[1] = in.colors[3 * g + 1];
-  vals[2] = in.colors[3 * g + 2];
-  vals[3] = in.depths[g];
-  const float* f = in.features + static_cast<int64_t>(in.n_features) * g;
-  for (int c = 0; c < in.n_features; ++c) vals[4 + c] = f[c];
+// Floats whose first element starts a 64-byte cache line.
+class LineAlignedFloats {
+ public:
+  static constexpr int kLineFloats = 16;
+  static int round_up(int floats) { return (floats + kLineFloats - 1) / kLineFloats * kLineFloats; }
+  explicit LineAlignedFloats(size_t count) : storage_(new float[count + kLineFloats]) {
+    const uintptr_t at = reinterpret_cast<uintptr_t>(storage_.get()) / sizeof(float);
+    data_ = storage_.get() + (kLineFloats - at % kLineFloats) % kLineFloats;
+  }
+  float* data() const { return data_; }
+
+ private:
+  std::unique_ptr<float[]> storage_;
+  float* data_;
+};
+
+// Fetch the cache lines of `floats` floats at p ahead of use (for writing when write).
+inline void prefetch_lines(const float* p, int floats, bool write = false) {
+#if defined(__GNUC__) || defined(__clang__)
+  for (int i = 0; i < floats; i += LineAlignedFloats::kLineFloats)
+    write ? __builtin_prefetch(p + i, 1) : __builtin_prefetch(p + i);
+#endif
 }
 
-inline void prefetch_gaussian(const BlendInputs& in, int32_t g) {
-#if defined(__GNUC__) || defined(__clang__)
-  __builtin_prefetch(in.means2d + 2 * g);
-  __builtin_prefetch(in.conics + 3 * g);
-  __builtin_prefetch(in.opacities + g);
-  __builtin_prefetch(in.radii + g);
-  __builtin_prefetch(in.colors + 3 * g);
-  __builtin_prefetch(in.depths + g);
-  const float* f = in.features + static_cast<int64_t>(in.n_features) * g;
-  for (int c = 0; c < in.n_features; c += 16) __builtin_prefetch(f + c);
-#endif
+// What the blending passes read of each visible Gaussian, packed into one
+// cache-line-aligned record: u, v, conic (3), opacity, radius, pad, then the
+// blended channels. Tile lists visit Gaussians in depth order, i.e. randomly
+// in memory, and the passes were bound by the latency of those loads: one
+// record costs one or two cache misses instead of one per input array.
+class PackedGaussians {
+ public:
+  static constexpr int kChannels = 8;  // offset of the blended channels
+  PackedGaussians(const BlendInputs& in, int64_t n, int num_threads)
+      : stride_(LineAlignedFloats::round_up(kChannels + blend_channels(in))),
+        records_(static_cast<size_t>(n) * stride_) {
+    const int C = in.n_features;
+    float* data = records_.data();
+#pragma omp parallel for schedule(static) num_threads(num_threads)
+    for (int64_t g = 0; g < n; ++g) {
+      if (in.radii[g] <= 0) continue;  // culled: in no tile list, never read
+      float* r = data + g * stride_;
+      r[0] = in.means2d[2 * g];
+      r[1] = in.means2d[2 * g + 1];
+      for (int c = 0; c < 3; ++c) r[2 + c] = in.conics[3 * g + c];
+      r[5] = in.opacities[g];
+      r[6] = static_cast<float>(in.radii[g]);
+      r[7] = 0.0f;
+      for (int c = 0; c < 3; ++c) r[kChannels + c] = in.colors[3 * g + c];
+      r[kChannels + 3] = in.depths[g];
+      const float* f = in.features + static_cast<int64_t>(C) * g;
+      for (int c = 0; c < C; ++c) r[kChannels + 4 + c] = f[c];
+    }
+  }
+  const float* record(int32_t g) const {
+    return records_.data() + static_cast<int64_t>(g) * stride_;
+  }
+  void prefetch(int32_t g) const { prefetch_lines(record(g), stride_); }
+
+ private:
+  int stride_;
+  LineAlignedFloats records_;
+};
+
+// One Gaussian of a tile's list, as the blending passes read it.
+struct TileGaussian {
+  float u, v;  // 2D mean
+  Sym2 conic;
+  float opacity;
+  LocalRange range;    // its pixels in this tile
+  uint32_t span;       // column bits of range
+  const float* vals;   // its blended channels (color, depth, features)
+};
+
+inline TileGaussian load_tile_gaussian(const PackedGaussians& packed, const TileBox& b,
+                                       int32_t g) {
+  const float* r = packed.record(g);
+  TileGaussian t;
+  t.u = r[0];
+  t.v = r[1];
+  t.conic = {r[2], r[3], r[4]};
+  t.opacity = r[5];
+  t.range = gaussian_range(b, t.u, t.v, static_cast<int>(r[6]), t.conic, t.opacity);
+  t.span = column_mask(t.range);
+  t.vals = r + PackedGaussians::kChannels;
+  return t;
 }
 
 }  // namespace gs3lam::cpu

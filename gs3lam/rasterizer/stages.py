@@ -187,6 +187,7 @@ def blend(
 ) -> Blended:
     h, w, c = cam.height, cam.width, features.shape[1]
     kw = {"device": colors.device}
+    size = (w, h) if colors.is_cuda else (w, h, colors.shape[0])
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),
@@ -196,7 +197,7 @@ def blend(
     )
     _launch(
         "blend_forward", colors,
-        w, h, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
+        *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
         _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts),
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
