@@ -20,8 +20,7 @@ constexpr int kSlotMean = 0, kSlotConic = 2, kSlotOpacity = 5, kSlotChannels = 6
 constexpr double kBufferBudgetBytes = 1024.0 * 1024.0 * 1024.0;
 
 struct BackwardScratch {
-  std::vector<float> up_ch;  // [256, n_ch] dL/d(channel) per pixel
-  std::vector<float> d_vals;
+  std::vector<float> up_ch;  // [n_ch, 256] dL/d(channel), channel-major; 0 outside the tile
   float T[kTilePixels], T_final[kTilePixels], alpha_minus_bg[kTilePixels];
   // dL/d(channels) . (blend of the channels behind the current entry): all the
   // backward needs of that blend, so it is kept as one number per pixel.
@@ -30,11 +29,24 @@ struct BackwardScratch {
   int order[kTilePixels];          // tile pixels by decreasing n_contrib
   uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
   float alpha_row[kTileSize], gauss_row[kTileSize];
+  // The current Gaussian's gradient, per lane of a tile row (summed when it is done).
+  std::vector<float> d_vals;  // [n_ch, 16]
+  float d_mean_x[kTileSize], d_mean_y[kTileSize], d_conic_a[kTileSize], d_conic_b[kTileSize],
+      d_conic_c[kTileSize], d_opacity[kTileSize];
   double background[3];
 };
 
-// One tile, back to front over its list, Gaussians outer and pixels inner;
-// the transmittance is recovered by division (T_before = T_after / (1 - alpha)).
+inline float lane_sum(const float* v) {
+  float sum = 0.0f;
+#pragma omp simd reduction(+ : sum)
+  for (int lx = 0; lx < kTileSize; ++lx) sum += v[lx];
+  return sum;
+}
+
+// One tile, back to front over its list, Gaussians outer; the 16 pixels of a
+// tile row are updated together (lanes that do not take the Gaussian get zero
+// weight), so the per-pixel work vectorises. The transmittance is recovered by
+// division (T_before = T_after / (1 - alpha)).
 GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
                                             const PackedGaussians& packed,
                                             const float* transmittance, const int32_t* n_contrib,
@@ -44,17 +56,22 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
+  float* const up_ch = s.up_ch.data();
+  std::fill(s.up_ch.begin(), s.up_ch.end(), 0.0f);
+  for (int p = 0; p < kTilePixels; ++p) {
+    s.T[p] = s.T_final[p] = 1.0f;
+    s.behind[p] = s.alpha_minus_bg[p] = 0.0f;
+  }
   int n_pix = 0;
   for (int ly = 0; ly < b.h; ++ly)
     for (int lx = 0; lx < b.w; ++lx) {
       const int p = ly * kTileSize + lx;
       const int64_t pix = static_cast<int64_t>(b.y0 + ly) * cam.width + (b.x0 + lx);
-      float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
-      for (int c = 0; c < 3; ++c) g[c] = up.color[3 * pix + c];
-      g[3] = up.depth[pix];
-      for (int c = 0; c < C; ++c) g[4 + c] = up.features[C * pix + c];
+      float g[3];
+      for (int c = 0; c < 3; ++c) up_ch[c * kTilePixels + p] = g[c] = up.color[3 * pix + c];
+      up_ch[3 * kTilePixels + p] = up.depth[pix];
+      for (int c = 0; c < C; ++c) up_ch[(4 + c) * kTilePixels + p] = up.features[C * pix + c];
       s.T[p] = s.T_final[p] = transmittance[pix];
-      s.behind[p] = 0.0f;
       const float bg_dot =
           g[0] * in.background[0] + g[1] * in.background[1] + g[2] * in.background[2];
       // color += T_final * bg and alpha = 1 - T_final both depend on every alpha.
@@ -67,6 +84,8 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
   const int32_t* last = s.last;
   std::sort(s.order, s.order + n_pix, [last](int a, int c) { return last[a] > last[c]; });
   for (int ly = 0; ly < kTileSize; ++ly) s.row_active[ly] = 0u;
+  // Channels whose gradient is accumulated: all, or only depth (z feeds the pose).
+  const int ch0 = geometry_only ? 3 : 0, ch1 = geometry_only ? 4 : n_ch;
   // A pixel joins once k drops below its n_contrib, and then stays.
   int next_join = 0;
   const int64_t begin = in.tile_starts[tile];
@@ -84,64 +103,91 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     const int32_t gid = in.sorted_ids[begin + k];
     const TileGaussian tg = load_tile_gaussian(packed, b, gid);
     const float* vals = tg.vals;
-    const float u = tg.u, v = tg.v, opacity = tg.opacity;
+    const float opacity = tg.opacity;
     const Sym2 conic = tg.conic;
-    const LocalRange& l = tg.range;
-    const uint32_t span = tg.span;
     bool touched = false;
-    float d_mean[2] = {0.f, 0.f}, d_conic[3] = {0.f, 0.f, 0.f}, d_opacity = 0.f;
-    // The row/bit walk is written out here and in blend.cpp on purpose: a shared
-    // helper taking a lambda measured 20 % slower (it was not inlined into the
-    // AVX2 clone).
-    for (int ly = l.ly0; ly < l.ly1; ++ly) {
-      uint32_t todo = s.row_active[ly] & span;
-      if (!todo) continue;
-      const float dy = static_cast<float>(b.y0 + ly) - v;
-      todo &= row_alphas(b, u, dy, conic, opacity, s.alpha_row, s.gauss_row);
-      while (todo) {
-        const int lx = lowest_bit(todo);
-        todo &= todo - 1u;
-        const int p = ly * kTileSize + lx;
-        const float dx = static_cast<float>(b.x0 + lx) - u;
-        const float alpha = s.alpha_row[lx];
-        if (!touched) {
-          std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
-          touched = true;
+    for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
+      uint32_t on = s.row_active[ly] & tg.span;
+      if (!on) continue;
+      const float dy = static_cast<float>(b.y0 + ly) - tg.v;
+      on &= row_alphas(b, tg.u, dy, conic, opacity, s.alpha_row, s.gauss_row);
+      if (!on) continue;
+      if (!touched) {
+        std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
+        for (int lx = 0; lx < kTileSize; ++lx)
+          s.d_mean_x[lx] = s.d_mean_y[lx] = s.d_conic_a[lx] = s.d_conic_b[lx] =
+              s.d_conic_c[lx] = s.d_opacity[lx] = 0.0f;
+        touched = true;
+      }
+      float* T = s.T + ly * kTileSize;
+      float* behind = s.behind + ly * kTileSize;
+      const float* T_final = s.T_final + ly * kTileSize;
+      const float* alpha_minus_bg = s.alpha_minus_bg + ly * kTileSize;
+      const float* g_row = up_ch + ly * kTileSize;
+      float lane[kTileSize], weight[kTileSize], vals_dot_g[kTileSize];
+      // Lane flags as 0/1 floats: bools would keep GCC from vectorising.
+#pragma omp simd
+      for (int lx = 0; lx < kTileSize; ++lx) {
+        lane[lx] = static_cast<float>((on >> lx) & 1u);
+        const float alpha = s.alpha_row[lx] * lane[lx];
+        T[lx] /= 1.0f - alpha;  // other lanes: T / 1, unchanged
+        weight[lx] = alpha * T[lx];
+      }
+      // Four partial sums over the channels: one chain of n_ch dependent adds
+      // per lane was the hottest line of this pass.
+      float partial[4][kTileSize] = {};
+      int c = 0;
+      for (; c + 4 <= n_ch; c += 4)
+        for (int j = 0; j < 4; ++j) {
+          const float* g = g_row + (c + j) * kTilePixels;
+          const float v = vals[c + j];
+#pragma omp simd
+          for (int lx = 0; lx < kTileSize; ++lx) partial[j][lx] += v * g[lx];
         }
+      for (; c < n_ch; ++c) {
+        const float* g = g_row + c * kTilePixels;
+        const float v = vals[c];
+#pragma omp simd
+        for (int lx = 0; lx < kTileSize; ++lx) partial[0][lx] += v * g[lx];
+      }
+#pragma omp simd
+      for (int lx = 0; lx < kTileSize; ++lx)
+        vals_dot_g[lx] = (partial[0][lx] + partial[1][lx]) + (partial[2][lx] + partial[3][lx]);
+      for (int c = ch0; c < ch1; ++c) {
+        const float* g = g_row + c * kTilePixels;
+        float* d = s.d_vals.data() + c * kTileSize;
+#pragma omp simd
+        for (int lx = 0; lx < kTileSize; ++lx) d[lx] += weight[lx] * g[lx];
+      }
+#pragma omp simd
+      for (int lx = 0; lx < kTileSize; ++lx) {
+        const float alpha = s.alpha_row[lx] * lane[lx];
         const float one_minus = 1.0f - alpha;
-        s.T[p] /= one_minus;
-        const float w = alpha * s.T[p];
-        const float* g = s.up_ch.data() + static_cast<size_t>(p) * n_ch;
-        if (geometry_only) {
-          s.d_vals[3] += w * g[3];  // the depth channel: z feeds the pose gradient
-        } else {
-          for (int c = 0; c < n_ch; ++c) s.d_vals[c] += w * g[c];
-        }
-        float vals_dot_g = 0.0f;
-        for (int c = 0; c < n_ch; ++c) vals_dot_g += vals[c] * g[c];
-        const float d_alpha =
-            (vals_dot_g - s.behind[p]) * s.T[p] + s.alpha_minus_bg[p] * s.T_final[p] / one_minus;
-        s.behind[p] = alpha * vals_dot_g + one_minus * s.behind[p];
-        const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy, d_alpha);
-        d_mean[0] += ag.mean2d.x;
-        d_mean[1] += ag.mean2d.y;
-        d_conic[0] += ag.conic.a;
-        d_conic[1] += ag.conic.b;
-        d_conic[2] += ag.conic.c;
-        d_opacity += ag.opacity;
+        const float d_alpha = (vals_dot_g[lx] - behind[lx]) * T[lx] +
+                              alpha_minus_bg[lx] * T_final[lx] / one_minus;
+        behind[lx] = lane[lx] > 0.0f ? alpha * vals_dot_g[lx] + one_minus * behind[lx]
+                                     : behind[lx];
+        const float dx = static_cast<float>(b.x0 + lx) - tg.u;
+        const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy,
+                                                lane[lx] > 0.0f ? d_alpha : 0.0f);
+        s.d_mean_x[lx] += ag.mean2d.x;
+        s.d_mean_y[lx] += ag.mean2d.y;
+        s.d_conic_a[lx] += ag.conic.a;
+        s.d_conic_b[lx] += ag.conic.b;
+        s.d_conic_c[lx] += ag.conic.c;
+        s.d_opacity[lx] += ag.opacity;
       }
     }
     if (!touched) continue;
     float* slot = grads + static_cast<size_t>(gid) * stride;
-    slot[kSlotMean] += d_mean[0];
-    slot[kSlotMean + 1] += d_mean[1];
-    for (int c = 0; c < 3; ++c) slot[kSlotConic + c] += d_conic[c];
-    slot[kSlotOpacity] += d_opacity;
-    if (geometry_only) {
-      slot[kSlotChannels + 3] += s.d_vals[3];
-    } else {
-      for (int c = 0; c < n_ch; ++c) slot[kSlotChannels + c] += s.d_vals[c];
-    }
+    slot[kSlotMean] += lane_sum(s.d_mean_x);
+    slot[kSlotMean + 1] += lane_sum(s.d_mean_y);
+    slot[kSlotConic] += lane_sum(s.d_conic_a);
+    slot[kSlotConic + 1] += lane_sum(s.d_conic_b);
+    slot[kSlotConic + 2] += lane_sum(s.d_conic_c);
+    slot[kSlotOpacity] += lane_sum(s.d_opacity);
+    for (int c = ch0; c < ch1; ++c)
+      slot[kSlotChannels + c] += lane_sum(s.d_vals.data() + c * kTileSize);
   }
 }
 
@@ -177,7 +223,7 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     for (int t = 0; t < threads; ++t) std::fill_n(buffers + t * per_buffer, per_buffer, 0.0f);
     BackwardScratch scratch;
     scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
-    scratch.d_vals.resize(n_ch);
+    scratch.d_vals.resize(static_cast<size_t>(kTileSize) * n_ch);
     for (double& v : scratch.background) v = 0.0;
     float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
