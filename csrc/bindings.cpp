@@ -98,10 +98,10 @@ PYBIND11_MODULE(_C, m) {
 
   m.def(
       "blend_forward_cpu",
-      [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii, Ptr opacities,
-         Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts,
-         Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
-         int num_threads) {
+      [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
+         Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
+         Ptr tile_starts, Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance,
+         Ptr out_n_contrib, int num_threads) {
         const gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);

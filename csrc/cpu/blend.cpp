@@ -9,7 +9,7 @@ namespace gs3lam::cpu {
 namespace {
 
 struct ForwardScratch {
-  std::vector<float> acc;   // [256, n_ch] blended channels per pixel
+  std::vector<float> acc;  // [256, n_ch] blended channels per pixel
   float T[kTilePixels];
   int32_t last[kTilePixels];
   uint32_t row_active[kTileSize];  // bit lx: pixel still taking Gaussians

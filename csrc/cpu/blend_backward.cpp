@@ -115,8 +115,8 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
       if (!touched) {
         std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
         for (int lx = 0; lx < kTileSize; ++lx)
-          s.d_mean_x[lx] = s.d_mean_y[lx] = s.d_conic_a[lx] = s.d_conic_b[lx] =
-              s.d_conic_c[lx] = s.d_opacity[lx] = 0.0f;
+          s.d_mean_x[lx] = s.d_mean_y[lx] = s.d_conic_a[lx] = s.d_conic_b[lx] = s.d_conic_c[lx] =
+              s.d_opacity[lx] = 0.0f;
         touched = true;
       }
       float* T = s.T + ly * kTileSize;
@@ -163,10 +163,9 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
       for (int lx = 0; lx < kTileSize; ++lx) {
         const float alpha = s.alpha_row[lx] * lane[lx];
         const float one_minus = 1.0f - alpha;
-        const float d_alpha = (vals_dot_g[lx] - behind[lx]) * T[lx] +
-                              alpha_minus_bg[lx] * T_final[lx] / one_minus;
-        behind[lx] = lane[lx] > 0.0f ? alpha * vals_dot_g[lx] + one_minus * behind[lx]
-                                     : behind[lx];
+        const float d_alpha =
+            (vals_dot_g[lx] - behind[lx]) * T[lx] + alpha_minus_bg[lx] * T_final[lx] / one_minus;
+        behind[lx] = lane[lx] > 0.0f ? alpha * vals_dot_g[lx] + one_minus * behind[lx] : behind[lx];
         const float dx = static_cast<float>(b.x0 + lx) - tg.u;
         const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy,
                                                 lane[lx] > 0.0f ? d_alpha : 0.0f);
@@ -228,8 +227,8 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
     float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
     for (int64_t tile = 0; tile < n_tiles; ++tile)
-      blend_tile_backward(cam, in, packed, transmittance, n_contrib, up, out.geometry_only, tile, stride,
-                          grads, scratch);
+      blend_tile_backward(cam, in, packed, transmittance, n_contrib, up, out.geometry_only, tile,
+                          stride, grads, scratch);
     for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
 

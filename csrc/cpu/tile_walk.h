@@ -192,13 +192,12 @@ struct TileGaussian {
   float u, v;  // 2D mean
   Sym2 conic;
   float opacity;
-  LocalRange range;    // its pixels in this tile
-  uint32_t span;       // column bits of range
-  const float* vals;   // its blended channels (color, depth, features)
+  LocalRange range;   // its pixels in this tile
+  uint32_t span;      // column bits of range
+  const float* vals;  // its blended channels (color, depth, features)
 };
 
-inline TileGaussian load_tile_gaussian(const PackedGaussians& packed, const TileBox& b,
-                                       int32_t g) {
+inline TileGaussian load_tile_gaussian(const PackedGaussians& packed, const TileBox& b, int32_t g) {
   const float* r = packed.record(g);
   TileGaussian t;
   t.u = r[0];
