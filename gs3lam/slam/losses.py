@@ -10,26 +10,33 @@ import torch.nn.functional as F
 
 
 @functools.lru_cache(maxsize=8)
-def _gaussian_window(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
+def _gaussian_row(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
+    """The 1-D window [channels, 1, 1, size] (normalised); transpose it for columns."""
     x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
     g = torch.exp(-(x**2) / (2 * sigma**2))
-    g = g / g.sum()
-    window = (g[:, None] * g[None, :]).to(device=device, dtype=dtype)
-    return window.expand(channels, 1, size, size).contiguous()
+    g = (g / g.sum()).to(device=device, dtype=dtype)
+    return g.reshape(1, 1, 1, size).expand(channels, 1, 1, size).contiguous()
 
 
 def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: float = 1.5):
-    """Mean SSIM of two [H, W, C] images in [0, 1] (Gaussian window, Wang et al. 2004)."""
+    """Mean SSIM of two [H, W, C] images in [0, 1] (Gaussian window, Wang et al. 2004).
+
+    The five local statistics are blurred together, by rows then by columns: the
+    Gaussian window is separable, and with zero padding the two 1-D passes equal the
+    2-D one (2 x 11 instead of 121 taps, two convolutions instead of five).
+    """
     a = img_a.permute(2, 0, 1)[None]
     b = img_b.permute(2, 0, 1)[None]
     c = a.shape[1]
-    w = _gaussian_window(window, sigma, c, str(a.device), a.dtype)
+    row = _gaussian_row(window, sigma, 5 * c, str(a.device), a.dtype)
     pad = window // 2
-    mu_a = F.conv2d(a, w, padding=pad, groups=c)
-    mu_b = F.conv2d(b, w, padding=pad, groups=c)
-    var_a = F.conv2d(a * a, w, padding=pad, groups=c) - mu_a**2
-    var_b = F.conv2d(b * b, w, padding=pad, groups=c) - mu_b**2
-    cov = F.conv2d(a * b, w, padding=pad, groups=c) - mu_a * mu_b
+    stats = torch.cat([a, b, a * a, b * b, a * b], dim=1)
+    blurred = F.conv2d(stats, row, padding=(0, pad), groups=5 * c)
+    blurred = F.conv2d(blurred, row.transpose(2, 3), padding=(pad, 0), groups=5 * c)
+    mu_a, mu_b, mean_aa, mean_bb, mean_ab = blurred.split(c, dim=1)
+    var_a = mean_aa - mu_a**2
+    var_b = mean_bb - mu_b**2
+    cov = mean_ab - mu_a * mu_b
     c1, c2 = 0.01**2, 0.03**2
     num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
     den = (mu_a**2 + mu_b**2 + c1) * (var_a + var_b + c2)
