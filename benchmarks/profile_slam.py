@@ -1,0 +1,71 @@
+"""Where a SLAM iteration spends its time: the first frames of a run configuration, then one
+more frame (tracking, expansion, mapping) under torch.profiler, ops ranked by device time
+(CUDA) or CPU time, with the share of gs3lam's own kernels.
+
+    python benchmarks/profile_slam.py replica data.root=/data/Replica/office0 --frames 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("config", help="YAML path or packaged config name")
+    p.add_argument("overrides", nargs="*", help="config overrides key.sub=value")
+    p.add_argument("--frames", type=int, default=3, help="frames run before the profiled one")
+    p.add_argument("--rows", type=int, default=30, help="ops listed")
+    p.add_argument("--json", default="bench_results/profile_slam.json")
+    a = p.parse_args()
+    from torch.profiler import ProfilerActivity, profile
+
+    from gs3lam.config import load_config
+    from gs3lam.datasets.factory import open_sequence
+    from gs3lam.slam.system import Slam, resolve_device, seed_everything
+
+    cfg = load_config(a.config, a.overrides)
+    device = resolve_device(cfg.run.device)
+    seed_everything(cfg.run.seed)
+    sequence = open_sequence(cfg.data)
+    if len(sequence) < a.frames + 1:
+        raise SystemExit(f"the sequence has {len(sequence)} frames; --frames {a.frames} needs more")
+    slam = Slam(cfg, sequence, device)
+    for _ in range(a.frames):
+        slam.step()
+    cuda = device.type == "cuda"
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    with profile(activities=activities) as prof:
+        log = slam.step()
+        if cuda:
+            torch.cuda.synchronize(device)
+    time_of = "self_device_time_total" if cuda else "self_cpu_time_total"
+    events = [e for e in prof.key_averages() if getattr(e, time_of, 0) > 0]
+    events.sort(key=lambda e: getattr(e, time_of), reverse=True)
+    total_us = sum(getattr(e, time_of) for e in events)
+    # The rasterizer: its CUDA kernels, or on the CPU its autograd nodes (native code inside).
+    ours_us = sum(getattr(e, time_of) for e in events
+                  if "gs3lam" in e.key or e.key.startswith("RasterizeGaussians"))  # fmt: skip
+    iterations = cfg.tracking.iterations + cfg.mapping.iterations
+    print(f"frame {log.index} on {device}: {log.gaussians} Gaussians, "
+          f"{total_us / 1e3:.1f} ms of {'GPU' if cuda else 'CPU'} time over {iterations} "
+          f"iterations; rasterizer {100 * ours_us / max(total_us, 1):.0f} %")  # fmt: skip
+    rows = []
+    for e in events[: a.rows]:
+        us = getattr(e, time_of)
+        rows.append({"op": e.key, "calls": e.count, "ms": us / 1e3, "percent": 100 * us / total_us})
+        print(f"{100 * us / total_us:6.1f} % {us / 1e3:9.2f} ms {e.count:7d}x  {e.key[:90]}")
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps({
+        "config": a.config, "overrides": a.overrides, "device": str(device), "frame": log.index,
+        "gaussians": log.gaussians, "total_ms": total_us / 1e3, "gs3lam_percent":
+        100 * ours_us / max(total_us, 1), "ops": rows,
+    }, indent=2))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
