@@ -77,7 +77,7 @@ def main() -> None:
     def blend_backward(geometry_only: bool):
         return stages.blend_backward(
             proj, bins, s.opacities, s.colors, s.features, bg, bl.transmittance, bl.n_contrib,
-            *ups, cam, geometry_only=geometry_only,
+            bl.packed, *ups, cam, geometry_only=geometry_only,
         )  # fmt: skip
 
     g2, res["blend backward"] = timed(lambda: blend_backward(False))

@@ -96,19 +96,24 @@ PYBIND11_MODULE(_C, m) {
       },
       nogil);
 
+  m.def("blend_record_floats_cpu", &gs3lam::cpu::blend_record_floats,
+        "float32 entries of the packed-record buffer that blend_forward_cpu fills and "
+        "blend_backward_cpu reads");
+
   m.def(
       "blend_forward_cpu",
       [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
-         Ptr tile_starts, Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance,
-         Ptr out_n_contrib, int num_threads) {
+         Ptr tile_starts, Ptr packed, Ptr out_color, Ptr out_features, Ptr out_depth,
+         Ptr out_transmittance, Ptr out_n_contrib, int num_threads) {
         const gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
-        gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in, out, num_threads);
+        gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in, as<float>(packed), out,
+                                   num_threads);
       },
       nogil);
 
@@ -116,9 +121,10 @@ PYBIND11_MODULE(_C, m) {
       "blend_backward_cpu",
       [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
-         Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
-         Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
-         Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only, int num_threads) {
+         Ptr tile_starts, Ptr packed, Ptr transmittance, Ptr n_contrib, Ptr up_color,
+         Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
+         Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only,
+         int num_threads) {
         const gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
@@ -128,7 +134,7 @@ PYBIND11_MODULE(_C, m) {
                                               as<float>(d_depths),     as<float>(d_opacities),
                                               as<float>(d_colors),     as<float>(d_features),
                                               as<float>(d_background), geometry_only};
-        gs3lam::cpu::blend_backward(image_only_camera(width, height), n, in,
+        gs3lam::cpu::blend_backward(image_only_camera(width, height), n, in, as<float>(packed),
                                     as<const float>(transmittance), as<const int32_t>(n_contrib),
                                     up, out, num_threads);
       },

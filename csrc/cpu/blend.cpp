@@ -80,10 +80,14 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
 
 }  // namespace
 
-void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, const BlendOutputs& out,
-                   int num_threads) {
+int64_t blend_record_floats(int64_t n, int n_features) {
+  return PackedGaussians::buffer_floats(n, n_features);
+}
+
+void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                   const BlendOutputs& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
-  const PackedGaussians packed(in, n, num_threads);
+  const PackedGaussians packed = PackedGaussians::pack(in, n, packed_buffer, num_threads);
 #pragma omp parallel num_threads(num_threads)
   {
     ForwardScratch scratch;

@@ -195,8 +195,8 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
 // Each thread accumulates per-Gaussian gradients into its own buffer (static
 // schedule, so the sums are deterministic); the buffers are reduced in thread
 // order at the end. No atomics in the hot loop.
-void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,
-                    const int32_t* n_contrib, const BlendGradients& up,
+void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                    const float* transmittance, const int32_t* n_contrib, const BlendGradients& up,
                     const BlendInputGradients& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   const int n_ch = blend_channels(in);
@@ -213,7 +213,7 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const f
   const LineAlignedFloats buffer_lines(static_cast<size_t>(threads) * per_buffer);
   float* const buffers = buffer_lines.data();
   std::vector<double> bg_partial(static_cast<size_t>(threads) * 3, 0.0);
-  const PackedGaussians packed(in, n, num_threads);
+  const PackedGaussians packed(in, packed_buffer);  // as the forward pass packed it
 
 #pragma omp parallel num_threads(threads)
   {

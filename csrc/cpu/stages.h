@@ -24,11 +24,16 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
                    const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads);
 
-void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, const BlendOutputs& out,
-                   int num_threads);
+// Floats of the packed-record buffer the blend passes share (tile_walk.h).
+int64_t blend_record_floats(int64_t n, int n_features);
 
-void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, const float* transmittance,
-                    const int32_t* n_contrib, const BlendGradients& up,
+// Packs the Gaussians' records into packed_buffer, then blends.
+void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                   const BlendOutputs& out, int num_threads);
+
+// packed_buffer: as blend_forward() left it for the same inputs.
+void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                    const float* transmittance, const int32_t* n_contrib, const BlendGradients& up,
                     const BlendInputGradients& out, int num_threads);
 
 }  // namespace gs3lam::cpu

@@ -129,10 +129,13 @@ class LineAlignedFloats {
  public:
   static constexpr int kLineFloats = 16;
   static int round_up(int floats) { return (floats + kLineFloats - 1) / kLineFloats * kLineFloats; }
-  explicit LineAlignedFloats(size_t count) : storage_(new float[count + kLineFloats]) {
-    const uintptr_t at = reinterpret_cast<uintptr_t>(storage_.get()) / sizeof(float);
-    data_ = storage_.get() + (kLineFloats - at % kLineFloats) % kLineFloats;
+  // The first line start at or after p (p must have kLineFloats floats of slack).
+  static float* align(float* p) {
+    const uintptr_t at = reinterpret_cast<uintptr_t>(p) / sizeof(float);
+    return p + (kLineFloats - at % kLineFloats) % kLineFloats;
   }
+  explicit LineAlignedFloats(size_t count)
+      : storage_(new float[count + kLineFloats]), data_(align(storage_.get())) {}
   float* data() const { return data_; }
 
  private:
@@ -153,18 +156,31 @@ inline void prefetch_lines(const float* p, int floats, bool write = false) {
 // blended channels. Tile lists visit Gaussians in depth order, i.e. randomly
 // in memory, and the passes were bound by the latency of those loads: one
 // record costs one or two cache misses instead of one per input array.
+// The forward pass packs the records into a caller-owned buffer of
+// buffer_floats() floats; the backward pass reads the same buffer again.
 class PackedGaussians {
  public:
   static constexpr int kChannels = 8;  // offset of the blended channels
-  PackedGaussians(const BlendInputs& in, int64_t n, int num_threads)
-      : stride_(LineAlignedFloats::round_up(kChannels + blend_channels(in))),
-        records_(static_cast<size_t>(n) * stride_) {
+  static int stride(int n_features) {
+    return LineAlignedFloats::round_up(kChannels + 4 + n_features);
+  }
+  // Room for the records plus the slack that aligns the first one to a cache line.
+  static int64_t buffer_floats(int64_t n, int n_features) {
+    return n * stride(n_features) + LineAlignedFloats::kLineFloats;
+  }
+  // The records in `buffer`, as pack() left them.
+  PackedGaussians(const BlendInputs& in, float* buffer)
+      : stride_(stride(in.n_features)), data_(LineAlignedFloats::align(buffer)) {}
+  // Packs the records of the n Gaussians into `buffer`.
+  static PackedGaussians pack(const BlendInputs& in, int64_t n, float* buffer, int num_threads) {
+    PackedGaussians packed(in, buffer);
     const int C = in.n_features;
-    float* data = records_.data();
+    float* const data = packed.data_;
+    const int stride = packed.stride_;
 #pragma omp parallel for schedule(static) num_threads(num_threads)
     for (int64_t g = 0; g < n; ++g) {
       if (in.radii[g] <= 0) continue;  // culled: in no tile list, never read
-      float* r = data + g * stride_;
+      float* r = data + g * stride;
       r[0] = in.means2d[2 * g];
       r[1] = in.means2d[2 * g + 1];
       for (int c = 0; c < 3; ++c) r[2 + c] = in.conics[3 * g + c];
@@ -176,15 +192,14 @@ class PackedGaussians {
       const float* f = in.features + static_cast<int64_t>(C) * g;
       for (int c = 0; c < C; ++c) r[kChannels + 4 + c] = f[c];
     }
+    return packed;
   }
-  const float* record(int32_t g) const {
-    return records_.data() + static_cast<int64_t>(g) * stride_;
-  }
+  const float* record(int32_t g) const { return data_ + static_cast<int64_t>(g) * stride_; }
   void prefetch(int32_t g) const { prefetch_lines(record(g), stride_); }
 
  private:
   int stride_;
-  LineAlignedFloats records_;
+  float* data_;
 };
 
 // One Gaussian of a tile's list, as the blending passes read it.

@@ -39,6 +39,7 @@ class RasterizeGaussians(torch.autograd.Function):
         # a reference cycle through its grad_fn.
         ctx.transmittance = blended.transmittance
         ctx.n_contrib = blended.n_contrib
+        ctx.packed = blended.packed
         ctx.save_for_backward(means, quats, scales, opacities, colors, features, background)
         ctx.mark_non_differentiable(proj.radii)
         alpha = (1.0 - blended.transmittance).unsqueeze(-1)
@@ -67,6 +68,7 @@ class RasterizeGaussians(torch.autograd.Function):
         appearance = any(ctx.needs_input_grad[3:7])  # opacities, colors, features, background
         g2d = stages.blend_backward(
             ctx.proj, ctx.bins, opacities, colors, features, background, T, ctx.n_contrib,
+            ctx.packed,
             upstream(grad_color, h, w, 3),
             upstream(grad_features, h, w, features.shape[1]),
             upstream(grad_depth, h, w),

@@ -51,6 +51,9 @@ class Blended:
     depth: torch.Tensor  # [H, W]
     transmittance: torch.Tensor  # [H, W] final T (alpha = 1 - T)
     n_contrib: torch.Tensor  # [H, W] int32
+    # CPU only: the Gaussians' packed records (csrc/cpu/tile_walk.h), which the
+    # backward pass reads again instead of packing them a second time.
+    packed: torch.Tensor | None = None
 
 
 def _ptr(t: torch.Tensor | None) -> int:
@@ -187,19 +190,25 @@ def blend(
 ) -> Blended:
     h, w, c = cam.height, cam.width, features.shape[1]
     kw = {"device": colors.device}
-    size = (w, h) if colors.is_cuda else (w, h, colors.shape[0])
+    n = colors.shape[0]
+    packed = None
+    if not colors.is_cuda:
+        packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
+    size = (w, h) if colors.is_cuda else (w, h, n)
+    records = () if packed is None else (_ptr(packed),)
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),
         depth=torch.empty(h, w, dtype=torch.float32, **kw),
         transmittance=torch.empty(h, w, dtype=torch.float32, **kw),
         n_contrib=torch.empty(h, w, dtype=torch.int32, **kw),
+        packed=packed,
     )
     _launch(
         "blend_forward", colors,
         *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
         _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
-        _ptr(bins.sorted_ids), _ptr(bins.tile_starts),
+        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records,
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
         _ptr(out.n_contrib),
     )  # fmt: skip
@@ -226,6 +235,7 @@ def blend_backward(
     background: torch.Tensor,
     transmittance: torch.Tensor,
     n_contrib: torch.Tensor,
+    packed: torch.Tensor | None,
     grad_color: torch.Tensor,
     grad_features: torch.Tensor,
     grad_depth: torch.Tensor,
@@ -233,8 +243,13 @@ def blend_backward(
     cam: Camera,
     geometry_only: bool = False,
 ) -> BlendGrads:
-    """geometry_only: only means2d, conics and depths are computed (pose-only backward)."""
+    """transmittance, n_contrib, packed: from blend() of the same inputs.
+
+    geometry_only: only means2d, conics and depths are computed (pose-only backward).
+    """
     n, c = colors.shape[0], features.shape[1]
+    if not colors.is_cuda and packed is None:
+        raise ValueError("the CPU blend backward needs the packed records blend() returned")
     kw = {"device": colors.device, "dtype": torch.float32}
     # CUDA accumulates with atomics into zeroed buffers; the CPU writes every entry.
     alloc = torch.zeros if colors.is_cuda else torch.empty
@@ -250,11 +265,12 @@ def blend_backward(
         background=alloc(3 * appearance, **kw),
     )
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
+    records = () if colors.is_cuda else (_ptr(packed),)
     _launch(
         "blend_backward", colors,
         *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),
         _ptr(proj.radii), _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
-        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(transmittance),
+        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records, _ptr(transmittance),
         _ptr(n_contrib), _ptr(grad_color), _ptr(grad_features), _ptr(grad_depth),
         _ptr(grad_alpha), _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths),
         _ptr(out.opacities), _ptr(out.colors), _ptr(out.features), _ptr(out.background),

@@ -116,7 +116,8 @@ def check_finite(named: dict[str, torch.Tensor]) -> None:
 
 # Bytes a call allocates besides its inputs (stages.py): per Gaussian for the projection,
 # binning and both backward passes, per pixel for the blended outputs and their gradients;
-# plus 4 per feature channel in each. Tile intersections come on top (known after projection).
+# plus 4 per feature channel in each, and each Gaussian's packed blend record (CPU). Tile
+# intersections come on top (known after projection).
 BYTES_PER_GAUSSIAN = 124
 BYTES_PER_PIXEL = 56
 # Below this estimate the check is skipped: reading the free memory costs a file read.
@@ -151,6 +152,12 @@ def available_cpu_memory() -> int | None:
     return avail
 
 
+def packed_record_bytes(channels: int) -> int:
+    """Bytes of a Gaussian's blend record (csrc/cpu/tile_walk.h PackedGaussians): 8 geometry
+    floats, then colour, depth and the features, padded to whole 64-byte cache lines."""
+    return 64 * -(-(8 + 4 + channels) * 4 // 64)
+
+
 def check_memory(n: int, channels: int, width: int, height: int, device: torch.device) -> None:
     """ValueError when a CPU call's buffers cannot fit in the memory available.
 
@@ -159,8 +166,8 @@ def check_memory(n: int, channels: int, width: int, height: int, device: torch.d
     """
     if device.type != "cpu":
         return
-    need = n * (BYTES_PER_GAUSSIAN + 8 * channels) + width * height * (
-        BYTES_PER_PIXEL + 8 * channels
+    need = n * (BYTES_PER_GAUSSIAN + 8 * channels + packed_record_bytes(channels)) + (
+        width * height * (BYTES_PER_PIXEL + 8 * channels)
     )
     if need < MEMORY_CHECK_FROM_BYTES:
         return

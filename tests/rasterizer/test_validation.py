@@ -214,3 +214,13 @@ def test_optional_arguments_and_shapes_that_are_accepted():
 @pytest.mark.parametrize("name", TENSORS)
 def test_reference_non_tensor_inputs(name):
     expect_error(name, fn=rasterize_reference, **{name: good_args()[name].tolist()})
+
+
+@pytest.mark.parametrize("channels", [0, 4, 16, 20, 21, 200])
+def test_memory_estimate_counts_the_native_blend_records(channels):
+    from gs3lam.rasterizer import validation
+    from gs3lam.rasterizer._native import native
+
+    c = native()
+    stride_floats = c.blend_record_floats_cpu(2, channels) - c.blend_record_floats_cpu(1, channels)
+    assert validation.packed_record_bytes(channels) == 4 * stride_floats
