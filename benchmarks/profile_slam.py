@@ -18,7 +18,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("config", help="YAML path or packaged config name")
     p.add_argument("overrides", nargs="*", help="config overrides key.sub=value")
-    p.add_argument("--frames", type=int, default=3, help="frames run before the profiled one")
+    p.add_argument("--frames", type=int, default=3,
+                   help="frames before the profiled one (the last timed unprofiled)")  # fmt: skip
     p.add_argument("--rows", type=int, default=30, help="ops listed")
     p.add_argument("--json", default="bench_results/profile_slam.json")
     a = p.parse_args()
@@ -35,8 +36,9 @@ def main() -> None:
     if len(sequence) < a.frames + 1:
         raise SystemExit(f"the sequence has {len(sequence)} frames; --frames {a.frames} needs more")
     slam = Slam(cfg, sequence, device)
+    wall = None
     for _ in range(a.frames):
-        slam.step()
+        wall = slam.step()  # the last one: wall-clock ms per iteration without the profiler
     cuda = device.type == "cuda"
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
     with profile(activities=activities) as prof:
@@ -53,17 +55,31 @@ def main() -> None:
     iterations = cfg.tracking.iterations + cfg.mapping.iterations
     print(f"frame {log.index} on {device}: {log.gaussians} Gaussians, "
           f"{total_us / 1e3:.1f} ms of {'GPU' if cuda else 'CPU'} time over {iterations} "
-          f"iterations; rasterizer {100 * ours_us / max(total_us, 1):.0f} %")  # fmt: skip
+          f"iterations ({total_us / 1e3 / max(iterations, 1):.2f} ms each); "
+          f"rasterizer {100 * ours_us / max(total_us, 1):.0f} %")  # fmt: skip
+    if wall is not None:  # far above the GPU time per iteration: the host is the bottleneck
+        print(f"frame {wall.index} unprofiled: tracking {wall.tracking_ms_per_iteration:.2f}, "
+              f"mapping {wall.mapping_ms_per_iteration:.2f} ms per iteration (wall)")  # fmt: skip
     rows = []
     for e in events[: a.rows]:
         us = getattr(e, time_of)
         rows.append({"op": e.key, "calls": e.count, "ms": us / 1e3, "percent": 100 * us / total_us})
         print(f"{100 * us / total_us:6.1f} % {us / 1e3:9.2f} ms {e.count:7d}x  {e.key[:90]}")
+    host_rows = []
+    if cuda:  # where the host spends its time (launch overhead, Python-side ops)
+        by_host = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+        print("host (CPU) self time:")
+        for e in by_host[: min(a.rows, 15)]:
+            host_rows.append({"op": e.key, "calls": e.count, "ms": e.self_cpu_time_total / 1e3})
+            print(f"  {e.self_cpu_time_total / 1e3:9.2f} ms {e.count:7d}x  {e.key[:90]}")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps({
         "config": a.config, "overrides": a.overrides, "device": str(device), "frame": log.index,
         "gaussians": log.gaussians, "total_ms": total_us / 1e3, "gs3lam_percent":
-        100 * ours_us / max(total_us, 1), "ops": rows,
+        100 * ours_us / max(total_us, 1), "ops": rows, "host_ops": host_rows,
+        "iterations": iterations,
+        "wall_ms_per_iteration": None if wall is None else {
+            "tracking": wall.tracking_ms_per_iteration, "mapping": wall.mapping_ms_per_iteration},
     }, indent=2))  # fmt: skip
 
 
