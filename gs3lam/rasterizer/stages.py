@@ -8,6 +8,7 @@ validated, contiguous float32 tensors on one device (see ``api.py``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -226,6 +227,17 @@ class BlendGrads:
     background: torch.Tensor  # [3]
 
 
+def _buffers(device: torch.device, *shapes: tuple[int, ...]) -> list[torch.Tensor]:
+    """float32 gradient buffers of these shapes, views of one allocation: on CUDA zeroed
+    (the kernels accumulate with atomics; one memset instead of one per buffer), on the CPU
+    uninitialised (written whole). Geometry and appearance get separate allocations, so
+    that the appearance gradients autograd keeps hold no geometry memory."""
+    sizes = [math.prod(shape) for shape in shapes]
+    alloc = torch.zeros if device.type == "cuda" else torch.empty
+    buffer = alloc(sum(sizes), device=device, dtype=torch.float32)
+    return [part.view(shape) for part, shape in zip(buffer.split(sizes), shapes)]
+
+
 def blend_backward(
     proj: Projection,
     bins: TileBins,
@@ -250,20 +262,11 @@ def blend_backward(
     n, c = colors.shape[0], features.shape[1]
     if not colors.is_cuda and packed is None:
         raise ValueError("the CPU blend backward needs the packed records blend() returned")
-    kw = {"device": colors.device, "dtype": torch.float32}
-    # CUDA accumulates with atomics into zeroed buffers; the CPU writes every entry.
-    alloc = torch.zeros if colors.is_cuda else torch.empty
     # Outputs a geometry-only backward never writes stay empty (null pointers).
-    appearance = 0 if geometry_only else 1
-    out = BlendGrads(
-        means2d=alloc(n, 2, **kw),
-        conics=alloc(n, 3, **kw),
-        depths=alloc(n, **kw),
-        opacities=alloc(n * appearance, **kw),
-        colors=alloc(n * appearance, 3, **kw),
-        features=alloc(n * appearance, c, **kw),
-        background=alloc(3 * appearance, **kw),
-    )
+    m, b = (0, 0) if geometry_only else (n, 3)
+    geometry = _buffers(colors.device, (n, 2), (n, 3), (n,))
+    appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
+    out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
     records = () if colors.is_cuda else (_ptr(packed),)
     _launch(

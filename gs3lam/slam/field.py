@@ -115,8 +115,8 @@ def make_optimizer(
     groups = [{"params": [field.params[k]], "lr": lrs[k], "name": k} for k in PARAM_NAMES]
     for name, module in dict(extra).items():
         groups.append({"params": list(module.parameters()), "lr": lrs[name], "name": name})
-    # One fused kernel for all parameters on CUDA (the default launches several per group).
-    return torch.optim.Adam(groups, lr=0.0, eps=1e-15, fused=field.device.type == "cuda")
+    # Fused: one kernel per group, and a step can be skipped on the device (finite.py).
+    return torch.optim.Adam(groups, lr=0.0, eps=1e-15, fused=True)
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,16 @@ class FrameTensors:
     labels: torch.Tensor | None  # [H, W] int64
     K: torch.Tensor  # [3, 3] float32
     gt_c2w: torch.Tensor | None  # [4, 4] float64
+
+    @functools.cached_property
+    def valid_depth(self) -> torch.Tensor:
+        """[H, W] bool: pixels with a depth measurement (computed once per frame)."""
+        return self.depth > 0
+
+    @functools.cached_property
+    def valid_count(self) -> torch.Tensor:
+        """0-dim float32 on the device: the number of valid pixels, at least 1."""
+        return self.valid_depth.sum().clamp(min=1).to(torch.float32)
 
     @property
     def height(self) -> int:

@@ -18,10 +18,15 @@ from gs3lam.slam.field import (
     gaussians_from_pixels,
     make_optimizer,
 )
-from gs3lam.slam.finite import all_finite, finite_flag
+from gs3lam.slam.finite import all_finite, fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
-from gs3lam.slam.losses import depth_adaptive_scale_regularization, semantic_cross_entropy, ssim
+from gs3lam.slam.losses import (
+    SsimTarget,
+    depth_adaptive_scale_regularization,
+    semantic_cross_entropy_sum,
+    ssim_to,
+)
 from gs3lam.slam.pose import invert_rigid
 from gs3lam.slam.render import SemanticDecoder, render_field
 
@@ -167,27 +172,35 @@ def mapping_loss(
     c2w: torch.Tensor,
     s: MappingSettings,
     ignore_index: int | None,
+    viewmat: torch.Tensor | None = None,
+    ssim_target: SsimTarget | None = None,
 ) -> torch.Tensor:
+    """viewmat (the inverse of c2w on the field's device) and ssim_target (of frame.rgb):
+    when the caller keeps them across iterations."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
-    viewmat = invert_rigid(c2w).to(torch.float32).to(field.device)
-    r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=semantics)
-    valid = frame.depth > 0
-    m = valid.to(r.color.dtype)
-    n_valid = m.sum().clamp(min=1.0)
-    l1 = ((r.color - frame.rgb).abs().mean(-1) * m).sum() / n_valid
-    color = (1 - s.ssim_weight) * l1 + s.ssim_weight * (
-        1 - ssim(r.color, frame.rgb, s.ssim_window, s.ssim_sigma)
-    )
-    loss = s.weight_color * color
-    loss = loss + s.weight_depth * ((r.depth - frame.depth).abs() * m).sum() / n_valid
+    if viewmat is None:
+        viewmat = invert_rigid(c2w).to(torch.float32).to(field.device)
+    inputs = field.render_inputs()
+    r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=semantics,
+                     inputs=inputs)  # fmt: skip
+    valid, n_valid = frame.valid_depth, frame.valid_count
+    # The L1 terms of colour (its 1 - lambda share) and depth, per pixel, summed once.
+    color_l1 = (r.color - frame.rgb).abs().mean(-1)
+    per_pixel = torch.add(s.weight_color * (1 - s.ssim_weight) * color_l1,
+                          (r.depth - frame.depth).abs(), alpha=s.weight_depth)  # fmt: skip
+    loss = torch.where(valid, per_pixel, 0.0).sum() / n_valid
+    if ssim_target is None:
+        ssim_target = SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma)
+    dssim = 1 - ssim_to(r.color, ssim_target)
+    loss = loss + (s.weight_color * s.ssim_weight) * dssim
     if semantics:
-        ce = semantic_cross_entropy(
+        ce = semantic_cross_entropy_sum(
             decoder(r.features), frame.labels, valid, ignore_index, s.normalize_ce
         )
-        loss = loss + s.weight_semantic * ce.sum() / n_valid
+        loss = loss + s.weight_semantic * ce / n_valid
     if s.dsr:
         loss = loss + depth_adaptive_scale_regularization(
-            field.scales(), s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
+            inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
         )
     return loss
 
@@ -217,6 +230,7 @@ def map_frame(
             current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
         )
     pruned, first, last = 0, float("nan"), float("nan")
+    prepared: dict[int, tuple] = {}  # per frame choice (-1: the current frame)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
@@ -232,11 +246,13 @@ def map_frame(
             choice = lckm_choice(window, generator)
         frame, c2w = (current, current_c2w) if choice < 0 else (
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
-        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index)
+        if choice not in prepared:  # what stays the same for a frame, over the iterations
+            prepared[choice] = (invert_rigid(c2w).to(torch.float32).to(field.device),
+                                SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma))  # fmt: skip
+        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index, *prepared[choice])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        skipped += drop_non_finite_step(optimizer, loss.detach())
-        optimizer.step()
+        skipped += fused_step_if_finite(optimizer, loss.detach()).to(torch.int64)
         # Kept on the device: reading them here would make every iteration wait.
         first = loss.detach() if it == 0 else first
         last = loss.detach()
@@ -252,22 +268,6 @@ def map_frame(
     elapsed = time.perf_counter() - start
     return MappingResult(first, last, pruned, elapsed / max(1, iterations), int(skipped_steps),
                          rolled_back)  # fmt: skip
-
-
-def drop_non_finite_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> torch.Tensor:
-    """Zeroes every gradient unless the loss and all gradients are finite; returns 1 (a device
-    tensor) for a step so dropped, else 0.
-
-    Decided on the device, so the loop never waits for it. Nothing of the bad gradient reaches
-    the map or Adam's moments; Adam still steps with the zero gradient (its moments decay once
-    and the momentum of the earlier steps moves the map): undoing that exactly would mean
-    copying the whole map every step.
-    """
-    grads = [p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None]
-    bad = ~(torch.isfinite(loss) & finite_flag(grads, loss.device))
-    for grad in grads:
-        grad.masked_fill_(bad, 0.0)
-    return bad.to(torch.int64)
 
 
 def _map_finite(field: SGField, decoder: SemanticDecoder | None) -> bool:

@@ -6,6 +6,8 @@ otherwise; the rasterizer takes the world-to-camera inverse (``viewmat``).
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from gs3lam.rasterizer.reference import quat_to_rotmat as unit_quat_to_rotmat
@@ -39,11 +41,46 @@ def rotmat_to_quat(R: torch.Tensor) -> torch.Tensor:
     return -quat if quat[0] < 0 else quat
 
 
+@functools.lru_cache(maxsize=8)
+def _pose_maps(device: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Constants of pose_matrix: ROTATION [9, 16] maps the entries of q q^T to |q|^2 R;
+    PLACE [16, 12] puts (R, t) into a 4x4 matrix; CORNER is its constant 1."""
+    rotation = torch.zeros(9, 4, 4, dtype=torch.float64)
+    w, x, y, z = range(4)
+    for row, col, terms in (
+        (0, 0, ((w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1))),
+        (0, 1, ((x, y, 2), (w, z, -2))),
+        (0, 2, ((x, z, 2), (w, y, 2))),
+        (1, 0, ((x, y, 2), (w, z, 2))),
+        (1, 1, ((w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1))),
+        (1, 2, ((y, z, 2), (w, x, -2))),
+        (2, 0, ((x, z, 2), (w, y, -2))),
+        (2, 1, ((y, z, 2), (w, x, 2))),
+        (2, 2, ((w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1))),
+    ):
+        for a, b, c in terms:
+            rotation[3 * row + col, a, b] = c
+    place = torch.zeros(16, 12, dtype=torch.float64)
+    for i in range(3):
+        for j in range(3):
+            place[4 * i + j, 3 * i + j] = 1.0
+        place[4 * i + 3, 9 + i] = 1.0
+    corner = torch.zeros(16, dtype=torch.float64)
+    corner[15] = 1.0
+    return tuple(t.to(device=device, dtype=dtype) for t in (rotation.reshape(9, 16), place, corner))
+
+
 def pose_matrix(quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
-    """[4] quaternion + [3] translation -> [4, 4] rigid transform; differentiable."""
-    top = torch.cat([quat_to_rotmat(quat), trans.reshape(3, 1)], dim=1)
-    bottom = torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=top.dtype, device=top.device)
-    return torch.cat([top, bottom], dim=0)
+    """[4] quaternion (w, x, y, z), any norm, + [3] translation -> [4, 4] rigid transform;
+    differentiable.
+
+    R is quadratic in q: |q|^2 R(q / |q|) is a fixed linear map of q q^T. Written as two
+    matrix products, a camera-tracking iteration costs a handful of kernels here instead of
+    the ~100 (forward and backward) of building R entry by entry.
+    """
+    rotation, place, corner = _pose_maps(str(quat.device), quat.dtype)
+    r = rotation @ torch.outer(quat, quat).reshape(16) / torch.dot(quat, quat)
+    return torch.addmv(corner, place, torch.cat([r, trans.reshape(3)])).reshape(4, 4)
 
 
 def invert_rigid(T: torch.Tensor) -> torch.Tensor:

@@ -49,7 +49,7 @@ def render_field(
     if inputs is None:
         inputs = field.render_inputs()
     if detach_field:
-        inputs = {k: v.detach() for k, v in inputs.items()}
+        inputs = {k: v.detach() if v.requires_grad else v for k, v in inputs.items()}
     out = gs3lam.rasterize(
         inputs["means"], inputs["quats"], inputs["scales"], inputs["opacities"], inputs["colors"],
         viewmat, K, width, height, features=inputs["features"] if semantics else None,

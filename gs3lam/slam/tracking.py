@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import torch
 
 from gs3lam.slam.field import SGField
-from gs3lam.slam.finite import finite_flag
+from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
-from gs3lam.slam.losses import semantic_cross_entropy
+from gs3lam.slam.losses import semantic_cross_entropy_sum
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import SemanticDecoder, render_field
 
@@ -49,16 +49,19 @@ def observed_mask(
     tau_obs: float,
     outlier_factor: float,
     use_alpha: bool = True,
+    depth_error: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """M_obs (Eq. 15): valid depth, alpha > tau_obs, depth error < factor x median error."""
-    valid = depth > 0
-    mask = valid.clone()
+    """M_obs (Eq. 15): valid depth, alpha > tau_obs, depth error < factor x median error.
+
+    depth_error: |render_depth - depth|, when the caller has it already.
+    """
+    mask = depth > 0
     if use_alpha:
-        mask &= render_alpha > tau_obs
-    err = (render_depth - depth).abs()
+        mask = mask & (render_alpha > tau_obs)
+    err = (render_depth - depth).abs() if depth_error is None else depth_error
     # The median over the mask without a host sync; an empty mask gives NaN,
     # which keeps it empty.
-    median = torch.where(mask, err, torch.full_like(err, float("nan"))).nanmedian()
+    median = torch.where(mask, err, float("nan")).nanmedian()
     return mask & (err <= outlier_factor * median)
 
 
@@ -75,17 +78,18 @@ def tracking_loss(
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     r = render_field(field, viewmat, frame.K, frame.width, frame.height, detach_field=True,
                      semantics=semantics, inputs=inputs)  # fmt: skip
+    depth_error = (r.depth - frame.depth).abs()
     with torch.no_grad():
         mask = observed_mask(r.alpha, r.depth, frame.depth, s.tau_obs, s.depth_outlier_factor,
-                             s.use_observed_mask)  # fmt: skip
-    m = mask.to(r.color.dtype)
-    loss = s.weight_color * ((r.color - frame.rgb).abs().sum(-1) * m).sum()
-    loss = loss + s.weight_depth * ((r.depth - frame.depth).abs() * m).sum()
+                             s.use_observed_mask, depth_error.detach())  # fmt: skip
+    color_error = (r.color - frame.rgb).abs().sum(-1)
+    per_pixel = torch.add(s.weight_color * color_error, depth_error, alpha=s.weight_depth)
+    loss = torch.where(mask, per_pixel, 0.0).sum()
     if semantics:
-        ce = semantic_cross_entropy(
+        ce = semantic_cross_entropy_sum(
             decoder(r.features), frame.labels, mask, ignore_index, s.normalize_ce
         )
-        loss = loss + s.weight_semantic * ce.sum()
+        loss = loss + s.weight_semantic * ce
     return loss
 
 
@@ -110,7 +114,7 @@ def track_frame(
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
     opt = torch.optim.Adam(
         [{"params": [quat], "lr": s.lr_rotation}, {"params": [trans], "lr": s.lr_translation}],
-        fused=quat.is_cuda,
+        fused=True,  # one kernel per step, and it can skip a step on the device (found_inf)
     )
     if decoder is not None:
         decoder.requires_grad_(False)
@@ -138,7 +142,7 @@ def track_frame(
             best_loss = torch.where(finite, torch.minimum(best_loss, value), best_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            skipped += step_if_finite(opt, (quat, trans), finite)
+            skipped += step_if_finite(opt, quat, trans, value)
         if on_iteration is not None:
             on_iteration()
     finally:
@@ -160,34 +164,20 @@ def track_frame(
 
 
 def step_if_finite(
-    opt: torch.optim.Optimizer, params: tuple[torch.Tensor, ...], finite_loss: torch.Tensor
+    opt: torch.optim.Adam, quat: torch.Tensor, trans: torch.Tensor, loss: torch.Tensor
 ) -> torch.Tensor:
-    """opt.step(), undone unless the loss, the gradients and the updated parameters are all
-    finite; returns 1 (a device tensor) for a step not taken, else 0.
-
-    Decided on the device, so the loop never waits for it: the pose parameters and their
-    Adam moments are a few numbers, so keeping a copy to restore costs next to nothing.
-    Only Adam's step counter still advances on a step not taken.
+    """opt.step() on quat and trans, not taken unless the loss and the gradients are finite
+    (fused_step_if_finite), and undone unless the updated pose is; returns 1 (a device
+    tensor) for a step not taken, else 0. Decided on the device: the loop never waits.
     """
-    before = [_adam_tensors(opt, p) for p in params]
-    saved = [{k: v.clone() for k, v in tensors.items()} for tensors in before]
-    opt.step()
+    if quat.grad is None or trans.grad is None:  # no gradient reached the pose
+        return torch.ones((), dtype=torch.int64, device=loss.device)
     with torch.no_grad():
-        grads = [p.grad for p in params if p.grad is not None]
-        if len(grads) == len(params):
-            ok = finite_loss & finite_flag([*grads, *params])
-        else:  # no gradient reached a parameter: nothing to step with
-            ok = torch.zeros_like(finite_loss)
-        for p, kept in zip(params, saved):
-            for key, now in _adam_tensors(opt, p).items():
-                # A moment the step created (the first step) is restored to zero.
-                old = kept[key] if key in kept else torch.zeros_like(now)
-                now.copy_(torch.where(ok, now, old))
-    return (~ok).to(torch.int64)
-
-
-def _adam_tensors(opt: torch.optim.Optimizer, p: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The parameter and its Adam moments (not the step counter, a host number)."""
-    state = opt.state.get(p, {})
-    moments = {k: state[k] for k in ("exp_avg", "exp_avg_sq") if k in state}
-    return {"param": p.detach(), **moments}
+        before = torch.cat([quat, trans])
+        bad_input = fused_step_if_finite(opt, loss)
+        after = torch.cat([quat, trans])
+        bad_update = torch.isfinite(after).logical_not().any()
+        kept = torch.where(bad_update, before, after)
+        quat.copy_(kept[:4])
+        trans.copy_(kept[4:])
+    return (bad_input | bad_update).to(torch.int64)

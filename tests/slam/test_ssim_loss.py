@@ -5,7 +5,7 @@ import math
 import numpy as np
 import torch
 
-from gs3lam.slam.losses import ssim
+from gs3lam.slam.losses import SsimTarget, ssim, ssim_to
 
 
 def direct_ssim(a: np.ndarray, b: np.ndarray, window: int = 11, sigma: float = 1.5) -> float:
@@ -57,3 +57,20 @@ def test_ssim_of_an_image_with_itself_is_one_and_its_gradient_is_right():
     assert abs(float(ssim(a, a)) - 1.0) < 1e-12
     b = torch.from_numpy(rng.random((12, 14, 3))).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: ssim(x, a), (b,), eps=1e-6, atol=1e-7)
+
+
+def test_a_kept_target_gives_the_same_value_and_gradient():
+    """Mapping blurs the reference image's statistics once per frame (SsimTarget)."""
+    rng = np.random.default_rng(2)
+    a = torch.from_numpy(rng.random((20, 9, 3))).float().requires_grad_(True)
+    b = torch.from_numpy(rng.random((20, 9, 3))).float()
+    direct = ssim(a, b, 7, 1.2)
+    (grad_direct,) = torch.autograd.grad(direct, a)
+    target = SsimTarget.of(b, 7, 1.2)
+    for _ in range(2):  # reused
+        kept = ssim_to(a, target)
+        (grad_kept,) = torch.autograd.grad(kept, a)
+        assert float(kept.detach()) == float(direct.detach())
+        assert torch.equal(grad_kept, grad_direct)
+    # A different window is a different target.
+    assert float(ssim_to(a, SsimTarget.of(b)).detach()) != float(direct.detach())

@@ -1,0 +1,43 @@
+"""semantic_cross_entropy_sum against the per-pixel definition."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from gs3lam.slam.losses import semantic_cross_entropy_sum
+
+
+def by_hand(logits, labels, mask, ignore, normalize):
+    total = 0.0
+    h, w, k = logits.shape
+    for i in range(h):
+        for j in range(w):
+            if mask[i, j] and labels[i, j] != ignore:
+                total -= float(F.log_softmax(logits[i, j].double(), -1)[labels[i, j]])
+    return total / math.log(k) if normalize else total
+
+
+@pytest.mark.parametrize("ignore", [None, 0, 255])
+@pytest.mark.parametrize("normalize", [True, False])
+def test_the_sum_over_kept_pixels(ignore, normalize):
+    g = torch.Generator().manual_seed(1)
+    logits = torch.randn(5, 6, 4, generator=g, requires_grad=True)
+    labels = torch.randint(0, 4, (5, 6), generator=g)
+    labels[0, :3] = 255 if ignore == 255 else labels[0, :3]  # out of range, but ignored
+    mask = torch.rand(5, 6, generator=g) > 0.3
+    got = semantic_cross_entropy_sum(logits, labels, mask, ignore, normalize)
+    assert got.shape == ()
+    want = by_hand(logits.detach(), labels, mask, -1 if ignore is None else ignore, normalize)
+    assert float(got.detach()) == pytest.approx(want, rel=1e-5)
+    got.backward()
+    left_out = ~mask if ignore is None else ~mask | (labels == ignore)
+    assert torch.equal(logits.grad[left_out], torch.zeros_like(logits.grad[left_out]))
+    assert logits.grad[~left_out].abs().sum() > 0
+
+
+def test_nothing_kept_costs_zero():
+    logits = torch.randn(2, 3, 5)
+    labels = torch.zeros(2, 3, dtype=torch.int64)
+    assert float(semantic_cross_entropy_sum(logits, labels, labels > 0, None)) == 0.0
