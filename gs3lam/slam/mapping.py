@@ -74,8 +74,7 @@ class MappingResult:
     last_loss: float
     pruned: int
     seconds_per_iteration: float
-    # Steps with a non-finite loss or gradient, dropped (their gradient zeroed: nothing of it
-    # reaches the map).
+    # Steps with a non-finite loss or gradient, not taken (map and Adam state unchanged).
     skipped_steps: int = 0
     # True when the map had non-finite values after the frame and was restored as it was
     # before the frame's mapping.
