@@ -164,6 +164,15 @@ def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) ->
     return field.keep(keep, optimizer)
 
 
+def frame_constants(
+    frame: FrameTensors, c2w: torch.Tensor, s: MappingSettings, device: torch.device
+) -> tuple[torch.Tensor, SsimTarget]:
+    """What mapping_loss needs of a frame that stays the same over the iterations: the view
+    matrix (the inverse of c2w, on the device) and the SSIM statistics of its image."""
+    viewmat = invert_rigid(c2w).to(torch.float32).to(device)
+    return viewmat, SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma)
+
+
 def mapping_loss(
     field: SGField,
     decoder: SemanticDecoder | None,
@@ -174,11 +183,11 @@ def mapping_loss(
     viewmat: torch.Tensor | None = None,
     ssim_target: SsimTarget | None = None,
 ) -> torch.Tensor:
-    """viewmat (the inverse of c2w on the field's device) and ssim_target (of frame.rgb):
-    when the caller keeps them across iterations."""
+    """viewmat and ssim_target: frame_constants(frame, c2w, ...), when the caller keeps them
+    across iterations."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
-    if viewmat is None:
-        viewmat = invert_rigid(c2w).to(torch.float32).to(field.device)
+    if viewmat is None or ssim_target is None:
+        viewmat, ssim_target = frame_constants(frame, c2w, s, field.device)
     inputs = field.render_inputs()
     r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=semantics,
                      inputs=inputs)  # fmt: skip
@@ -188,8 +197,6 @@ def mapping_loss(
     per_pixel = torch.add(s.weight_color * (1 - s.ssim_weight) * color_l1,
                           (r.depth - frame.depth).abs(), alpha=s.weight_depth)  # fmt: skip
     loss = torch.where(valid, per_pixel, 0.0).sum() / n_valid
-    if ssim_target is None:
-        ssim_target = SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma)
     dssim = 1 - ssim_to(r.color, ssim_target)
     loss = loss + (s.weight_color * s.ssim_weight) * dssim
     if semantics:
@@ -229,7 +236,7 @@ def map_frame(
             current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
         )
     pruned, first, last = 0, float("nan"), float("nan")
-    prepared: dict[int, tuple] = {}  # per frame choice (-1: the current frame)
+    prepared: dict[int, tuple[torch.Tensor, SsimTarget]] = {}  # per choice (-1: current)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
@@ -246,8 +253,7 @@ def map_frame(
         frame, c2w = (current, current_c2w) if choice < 0 else (
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
         if choice not in prepared:  # what stays the same for a frame, over the iterations
-            prepared[choice] = (invert_rigid(c2w).to(torch.float32).to(field.device),
-                                SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma))  # fmt: skip
+            prepared[choice] = frame_constants(frame, c2w, s, field.device)
         loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index, *prepared[choice])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
