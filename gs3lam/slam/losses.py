@@ -93,8 +93,10 @@ def semantic_cross_entropy_sum(
     # Left-out pixels get cross_entropy's own ignore label: no boolean indexing (no host
     # sync), and their labels (which may be out of range) are never read.
     target = torch.where(keep, labels, _LEFT_OUT)
+    # reduction="none", then sum: CUDA's reducing NLL kernel runs in a single block, which
+    # cost about 1 ms per forward+backward on a 1200x680 frame (H100).
     ce = F.cross_entropy(logits.reshape(-1, k), target.reshape(-1), ignore_index=_LEFT_OUT,
-                         reduction="sum")  # fmt: skip
+                         reduction="none").sum()  # fmt: skip
     return ce / math.log(max(k, 2)) if normalize else ce
 
 
