@@ -454,6 +454,13 @@ class TrackingConfig(_Section):
     keep_best_pose: bool = _field(
         True, "Keep the pose of the step with the lowest loss instead of the last.", "DESIGN §4"
     )
+    use_gt_poses: bool = _field(
+        False,
+        "Take every frame's pose from the dataset (relative to frame 0, which stays at the "
+        "identity) instead of tracking it: mapping only, e.g. to judge the map apart from "
+        "the tracking, or to map with poses from another system. Every frame needs a pose.",
+        "ours (diagnosis)",
+    )
 
     lost_loss_ratio: float = _field(
         3.0,

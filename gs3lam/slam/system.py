@@ -4,6 +4,7 @@ keyframe every frame; checkpoints let a killed run resume to the same result."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import random
@@ -229,6 +230,8 @@ class Slam:
         Returns (the result with the lower loss, steps skipped, whether still lost).
         """
         s, cfg, i = self.state, self.cfg, frame.index
+        if cfg.tracking.use_gt_poses:
+            return self._known_pose(frame), 0, False
         prev2 = s.poses[i - 2] if i >= 2 and cfg.tracking.constant_velocity else None
         guess = predict_constant_velocity(s.poses[i - 1], prev2)
         ignore = self.sequence.ignore_index
@@ -261,6 +264,22 @@ class Slam:
         else:
             logger.info("frame %d: track recovered (loss %.4g)", i, best.best_loss)
         return best, skipped, lost
+
+    @functools.cached_property
+    def _first_gt_pose(self) -> torch.Tensor | None:
+        pose = self.sequence[0].pose_c2w
+        return None if pose is None else torch.as_tensor(pose, dtype=torch.float64)
+
+    def _known_pose(self, frame: FrameTensors) -> TrackingResult:
+        """tracking.use_gt_poses: the frame's ground-truth pose in the run's world, where
+        frame 0 is at the identity."""
+        first = self._first_gt_pose
+        if frame.gt_c2w is None or first is None:
+            name = self.sequence.frame_name(frame.index if frame.gt_c2w is None else 0)
+            raise ValueError(f"tracking.use_gt_poses is true but frame {name} has no "
+                             "ground-truth pose")  # fmt: skip
+        c2w = torch.linalg.solve(first, frame.gt_c2w.to(torch.float64).cpu())
+        return TrackingResult(c2w, float("nan"), float("nan"), 0.0)
 
     def done(self) -> bool:
         return self.state.next_frame >= len(self.sequence)

@@ -22,9 +22,18 @@ from gs3lam.slam.mapping import map_frame
 from gs3lam.slam.pose import invert_rigid
 from gs3lam.slam.render import SemanticDecoder
 from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame, tracking_loss
 
-from .helpers import demo_config, demo_scene, frame_tensors, perturb_pose, pose_error
+from .helpers import (
+    CPU,
+    demo_config,
+    demo_scene,
+    frame_tensors,
+    perturb_pose,
+    pose_error,
+    rotation_about,
+)
 
 MAP_ITERATIONS = 500
 TRACK_ITERATIONS = 80
@@ -132,3 +141,52 @@ def test_one_iteration_returns_the_initial_pose(mapped, keep_best):
     result = track_frame(field, decoder, frame, start, s, ignore)
     t, r = pose_error(result.c2w, start)
     assert t < 1e-6 and r < 1e-3
+
+
+class _PosesFrom:
+    """A demo sequence whose ground-truth poses are moved into a world frame where frame 0
+    is not at the identity, and whose frame `missing` (if any) has none."""
+
+    def __init__(self, scene, world_from_scene: torch.Tensor, missing: int | None = None):
+        self._scene, self._shift, self._missing = scene, world_from_scene.numpy(), missing
+
+    def __getattr__(self, name):
+        return getattr(self._scene, name)
+
+    def __len__(self):
+        return len(self._scene)
+
+    def __getitem__(self, i):
+        f = self._scene[i]
+        pose = None if i == self._missing else self._shift @ f.pose_c2w
+        return dataclasses.replace(f, pose_c2w=pose)
+
+
+def test_use_gt_poses_maps_with_the_dataset_poses_relative_to_frame_0():
+    scene = demo_scene(3, 64, 48)
+    shift = torch.eye(4, dtype=torch.float64)
+    shift[:3, :3] = rotation_about([1.0, 2.0, 0.5], 30.0)
+    shift[:3, 3] = torch.tensor([0.3, -1.0, 2.0])
+    cfg = demo_config("tracking.use_gt_poses=true", "mapping.first_frame_iterations=5",
+                      "mapping.iterations=2")  # fmt: skip
+    slam = Slam(cfg, _PosesFrom(scene, shift), CPU)
+    slam.run()
+    poses = slam.state.poses
+    first = torch.as_tensor(shift.numpy() @ scene[0].pose_c2w)
+    for i in (1, 2):
+        want = torch.linalg.solve(first, torch.as_tensor(shift.numpy() @ scene[i].pose_c2w))
+        assert torch.allclose(poses[i], want, atol=1e-9)
+    # Not the identity: the frames really moved, and the map grew with them.
+    assert pose_error(poses[2], torch.eye(4, dtype=torch.float64))[0] > 1e-3
+    assert slam.state.field.num_gaussians > 0
+
+
+def test_use_gt_poses_names_the_frame_without_a_pose():
+    scene = demo_scene(3, 64, 48)
+    cfg = demo_config("tracking.use_gt_poses=true", "mapping.first_frame_iterations=2",
+                      "mapping.iterations=1")  # fmt: skip
+    slam = Slam(cfg, _PosesFrom(scene, torch.eye(4, dtype=torch.float64), missing=2), CPU)
+    slam.step()
+    slam.step()
+    with pytest.raises(ValueError, match=f"frame {scene.frame_name(2)} has no ground-truth pose"):
+        slam.step()
