@@ -99,6 +99,9 @@ class Slam:
             self.semantic = False
             logger.info("the sequence has no labels: semantics off (data.label_dir gives "
                         "pseudo-labels)")  # fmt: skip
+        if cfg.tracking.use_gt_poses and self._first_gt_pose is None:  # before any work
+            raise ValueError(f"tracking.use_gt_poses is true but frame {sequence.frame_name(0)} "
+                             "has no ground-truth pose")  # fmt: skip
         self.K = np.asarray(sequence.K, dtype=np.float64)
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
@@ -273,12 +276,11 @@ class Slam:
     def _known_pose(self, frame: FrameTensors) -> TrackingResult:
         """tracking.use_gt_poses: the frame's ground-truth pose in the run's world, where
         frame 0 is at the identity."""
-        first = self._first_gt_pose
-        if frame.gt_c2w is None or first is None:
-            name = self.sequence.frame_name(frame.index if frame.gt_c2w is None else 0)
+        if frame.gt_c2w is None:
+            name = self.sequence.frame_name(frame.index)
             raise ValueError(f"tracking.use_gt_poses is true but frame {name} has no "
                              "ground-truth pose")  # fmt: skip
-        c2w = torch.linalg.solve(first, frame.gt_c2w.to(torch.float64).cpu())
+        c2w = torch.linalg.solve(self._first_gt_pose, frame.gt_c2w.to(torch.float64).cpu())
         return TrackingResult(c2w, float("nan"), float("nan"), 0.0)
 
     def done(self) -> bool:

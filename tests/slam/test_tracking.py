@@ -190,3 +190,6 @@ def test_use_gt_poses_names_the_frame_without_a_pose():
     slam.step()
     with pytest.raises(ValueError, match=f"frame {scene.frame_name(2)} has no ground-truth pose"):
         slam.step()
+    # Without a pose for frame 0 the run stops before any work.
+    with pytest.raises(ValueError, match=f"frame {scene.frame_name(0)} has no ground-truth pose"):
+        Slam(cfg, _PosesFrom(scene, torch.eye(4, dtype=torch.float64), missing=0), CPU)
