@@ -30,6 +30,7 @@ from .scenes import (
     single_tile_crowd,
     with_features,
 )
+from .test_footprint import faint_elongated_scene
 
 pytestmark = [
     pytest.mark.cuda,
@@ -138,6 +139,19 @@ def test_feature_channel_counts(c):
 def test_odd_image_sizes(size):
     w, h = size
     compare_cuda_cpu(random_scene(200, seed=5, isotropic=True, width=w, height=h))
+
+
+@pytest.mark.parametrize("anisotropic", [True, False])
+def test_faint_elongated_scene_on_cuda(anisotropic):
+    """Needles at every angle, opacities down to below 1/255: neither the tile lists nor the
+    blend's per-warp row ranges (csrc/cuda/blend_common.cuh) may drop a contributing pixel,
+    so whole images are compared, edges included."""
+    scene = faint_elongated_scene(anisotropic=anisotropic)
+    out_g, out_r = render(scene, cuda_native), render(scene, reference, torch.float64)
+    for k in ("color", "features", "alpha"):
+        err = float((getattr(out_g, k).double() - getattr(out_r, k)).abs().max())
+        assert err <= FWD_TOL, (k, err)
+    compare_cuda_cpu(scene)
 
 
 def test_crowded_tile():
