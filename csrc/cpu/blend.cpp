@@ -58,8 +58,7 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
           continue;
         }
         const float w = alpha * s.T[p];
-        float* a = s.acc.data() + static_cast<size_t>(p) * n_ch;
-        for (int c = 0; c < n_ch; ++c) a[c] += w * tg.vals[c];
+        add_weighted(s.acc.data() + static_cast<size_t>(p) * n_ch, tg.vals, w, n_ch);
         s.T[p] = next_T;
         s.last[p] = static_cast<int32_t>(k - begin + 1);
       }

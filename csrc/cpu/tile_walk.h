@@ -124,6 +124,29 @@ inline int blend_channels(const BlendInputs& in) {
   return 4 + in.n_features;
 }
 
+template <int N>
+inline void add_weighted_fixed(float* __restrict__ acc, const float* __restrict__ vals, float w) {
+#pragma omp simd
+  for (int c = 0; c < N; ++c) acc[c] += w * vals[c];
+}
+
+// acc[c] += w * vals[c] for the n blended channels. The counts the SLAM renders
+// (colour and depth, with and without its 16 features) get loops of fixed
+// length, which compile to whole vectors: a runtime-length loop was 8 % of the
+// forward blend on the box-room benchmark.
+inline void add_weighted(float* acc, const float* vals, float w, int n) {
+  switch (n) {
+    case 4:
+      add_weighted_fixed<4>(acc, vals, w);
+      return;
+    case 20:
+      add_weighted_fixed<20>(acc, vals, w);
+      return;
+    default:
+      for (int c = 0; c < n; ++c) acc[c] += w * vals[c];
+  }
+}
+
 // Floats whose first element starts a 64-byte cache line.
 class LineAlignedFloats {
  public:
