@@ -143,9 +143,9 @@ def test_odd_image_sizes(size):
 
 @pytest.mark.parametrize("anisotropic", [True, False])
 def test_faint_elongated_scene_on_cuda(anisotropic):
-    """Needles at every angle, opacities down to below 1/255: neither the tile lists nor the
-    blend's per-warp row ranges (csrc/cuda/blend_common.cuh) may drop a contributing pixel,
-    so whole images are compared, edges included."""
+    """Needles at every angle, opacities down to below 1/255: the opacity-aware tile lists
+    (and any skipping the blend may do) must drop no contributing pixel, so whole images are
+    compared, edges included."""
     scene = faint_elongated_scene(anisotropic=anisotropic)
     out_g, out_r = render(scene, cuda_native), render(scene, reference, torch.float64)
     for k in ("color", "features", "alpha"):
