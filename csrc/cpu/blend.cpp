@@ -19,10 +19,12 @@ struct ForwardScratch {
 // One tile, Gaussians outer and pixels inner: each Gaussian's data is read once
 // per tile. Per row, alphas are computed for all 16 pixels at once (vectorised)
 // and bit masks then visit only active, contributing pixels.
+// kChannels: the channel count when fixed at compile time (with_channel_count).
+template <int kChannels>
 GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
                                    const PackedGaussians& packed, const BlendOutputs& out,
                                    int64_t tile, ForwardScratch& s) {
-  const int n_ch = blend_channels(in);
+  const int n_ch = kChannels > 0 ? kChannels : blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);
   std::fill(s.acc.begin(), s.acc.end(), 0.0f);
@@ -58,7 +60,7 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
           continue;
         }
         const float w = alpha * s.T[p];
-        add_weighted(s.acc.data() + static_cast<size_t>(p) * n_ch, tg.vals, w, n_ch);
+        add_weighted<kChannels>(s.acc.data() + static_cast<size_t>(p) * n_ch, tg.vals, w, n_ch);
         s.T[p] = next_T;
         s.last[p] = static_cast<int32_t>(k - begin + 1);
       }
@@ -92,7 +94,10 @@ void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* p
     ForwardScratch scratch;
     scratch.acc.resize(static_cast<size_t>(kTilePixels) * blend_channels(in));
 #pragma omp for schedule(dynamic, 1)
-    for (int64_t tile = 0; tile < n_tiles; ++tile) blend_tile(cam, in, packed, out, tile, scratch);
+    for (int64_t tile = 0; tile < n_tiles; ++tile)
+      with_channel_count(blend_channels(in), [&](auto k) {
+        blend_tile<decltype(k)::value>(cam, in, packed, out, tile, scratch);
+      });
   }
 }
 

@@ -47,8 +47,7 @@ inline float lane_sum(const float* v) {
 // tile row are updated together (lanes that do not take the Gaussian get zero
 // weight), so the per-pixel work vectorises. The transmittance is recovered by
 // division (T_before = T_after / (1 - alpha)).
-// kChannels: the channel count when fixed at compile time (the channel loops
-// then unroll), 0 for any.
+// kChannels: the channel count when fixed at compile time (with_channel_count).
 template <int kChannels>
 GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
                                             const PackedGaussians& packed,
@@ -229,18 +228,11 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
     for (double& v : scratch.background) v = 0.0;
     float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
-    for (int64_t tile = 0; tile < n_tiles; ++tile) {
-      // The channel counts the SLAM renders: colour and depth, with or without 16 features.
-      if (n_ch == 20)
-        blend_tile_backward<20>(cam, in, packed, transmittance, n_contrib, up, out.geometry_only,
-                                tile, stride, grads, scratch);
-      else if (n_ch == 4)
-        blend_tile_backward<4>(cam, in, packed, transmittance, n_contrib, up, out.geometry_only,
-                               tile, stride, grads, scratch);
-      else
-        blend_tile_backward<0>(cam, in, packed, transmittance, n_contrib, up, out.geometry_only,
-                               tile, stride, grads, scratch);
-    }
+    for (int64_t tile = 0; tile < n_tiles; ++tile)
+      with_channel_count(n_ch, [&](auto k) {
+        blend_tile_backward<decltype(k)::value>(cam, in, packed, transmittance, n_contrib, up,
+                                                out.geometry_only, tile, stride, grads, scratch);
+      });
     for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
 

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdint>
 #include <memory>
+#include <type_traits>
 
 #if defined(__SSE__) || defined(__x86_64__)
 #include <immintrin.h>
@@ -130,26 +131,28 @@ inline int blend_channels(const BlendInputs& in) {
   return 4 + in.n_features;
 }
 
-template <int N>
-inline void add_weighted_fixed(float* __restrict__ acc, const float* __restrict__ vals, float w) {
-#pragma omp simd
-  for (int c = 0; c < N; ++c) acc[c] += w * vals[c];
+// Calls fn(std::integral_constant<int, K>{}) with K = n_ch for the channel
+// counts the SLAM renders (colour and depth, with and without its 16
+// features), so the tile kernels' channel loops have a fixed length and
+// unroll into whole vectors; K = 0 (the count known at run time only) otherwise.
+template <typename Fn>
+inline void with_channel_count(int n_ch, Fn&& fn) {
+  if (n_ch == 20)
+    fn(std::integral_constant<int, 20>{});
+  else if (n_ch == 4)
+    fn(std::integral_constant<int, 4>{});
+  else
+    fn(std::integral_constant<int, 0>{});
 }
 
-// acc[c] += w * vals[c] for the n blended channels. The counts the SLAM renders
-// (colour and depth, with and without its 16 features) get loops of fixed
-// length, which compile to whole vectors: the forward blend of the box-room
-// benchmark is about 7 % faster than with one runtime-length loop.
-inline void add_weighted(float* acc, const float* vals, float w, int n) {
-  switch (n) {
-    case 4:
-      add_weighted_fixed<4>(acc, vals, w);
-      return;
-    case 20:
-      add_weighted_fixed<20>(acc, vals, w);
-      return;
-    default:
-      for (int c = 0; c < n; ++c) acc[c] += w * vals[c];
+// acc[c] += w * vals[c] for the n blended channels; kChannels > 0 fixes n.
+template <int kChannels>
+inline void add_weighted(float* __restrict__ acc, const float* __restrict__ vals, float w, int n) {
+  if constexpr (kChannels > 0) {
+#pragma omp simd
+    for (int c = 0; c < kChannels; ++c) acc[c] += w * vals[c];
+  } else {
+    for (int c = 0; c < n; ++c) acc[c] += w * vals[c];
   }
 }
 
