@@ -80,6 +80,12 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+def _missing_gt_pose(frame_name: str) -> ValueError:
+    return ValueError(
+        f"tracking.use_gt_poses is true but frame {frame_name} has no ground-truth pose"
+    )
+
+
 class Slam:
     """Runs GS3LAM over a sequence. `step()` processes one frame; `run()` all of them."""
 
@@ -100,8 +106,7 @@ class Slam:
             logger.info("the sequence has no labels: semantics off (data.label_dir gives "
                         "pseudo-labels)")  # fmt: skip
         if cfg.tracking.use_gt_poses and self._first_gt_pose is None:  # before any work
-            raise ValueError(f"tracking.use_gt_poses is true but frame {sequence.frame_name(0)} "
-                             "has no ground-truth pose")  # fmt: skip
+            raise _missing_gt_pose(sequence.frame_name(0))
         self.K = np.asarray(sequence.K, dtype=np.float64)
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
@@ -277,9 +282,7 @@ class Slam:
         """tracking.use_gt_poses: the frame's ground-truth pose in the run's world, where
         frame 0 is at the identity."""
         if frame.gt_c2w is None:
-            name = self.sequence.frame_name(frame.index)
-            raise ValueError(f"tracking.use_gt_poses is true but frame {name} has no "
-                             "ground-truth pose")  # fmt: skip
+            raise _missing_gt_pose(self.sequence.frame_name(frame.index))
         c2w = torch.linalg.solve(self._first_gt_pose, frame.gt_c2w.to(torch.float64).cpu())
         return TrackingResult(c2w, float("nan"), float("nan"), 0.0)
 
