@@ -47,7 +47,7 @@ GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
       uint32_t todo = s.row_active[ly] & span;
       if (!todo) continue;
       const float dy = static_cast<float>(b.y0 + ly) - v;
-      todo &= row_alphas(b, u, dy, conic, opacity, s.alpha_row, s.gauss_row);
+      todo &= row_alphas(b, todo, u, dy, conic, opacity, s.alpha_row, s.gauss_row);
       while (todo) {
         const int lx = lowest_bit(todo);
         todo &= todo - 1u;

@@ -28,7 +28,8 @@ struct BackwardScratch {
   int32_t last[kTilePixels];
   int order[kTilePixels];          // tile pixels by decreasing n_contrib
   uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
-  float alpha_row[kTileSize], gauss_row[kTileSize];
+  // Zeroed once, so lanes that row_alphas skips (half rows) hold finite values.
+  float alpha_row[kTileSize] = {}, gauss_row[kTileSize] = {};
   // The current Gaussian's gradient, per lane of a tile row (summed when it is done).
   std::vector<float> d_vals;  // [n_ch, 16]
   float d_mean_x[kTileSize], d_mean_y[kTileSize], d_conic_a[kTileSize], d_conic_b[kTileSize],
@@ -41,6 +42,79 @@ inline float lane_sum(const float* v) {
 #pragma omp simd reduction(+ : sum)
   for (int lx = 0; lx < kTileSize; ++lx) sum += v[lx];
   return sum;
+}
+
+// One tile row's share of the backward for the Gaussian tg: lanes [lx0, lx0 +
+// kLanes) of row ly, of which those in `on` take it (the others get zero
+// weight). Adds to the per-lane gradient sums in s.
+template <int kChannels, int kLanes>
+GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const TileGaussian& tg,
+                                int ly, int lx0, uint32_t on, float dy, const float* up_ch,
+                                int n_ch_run, int ch0, int ch1) {
+  const int n_ch = kChannels > 0 ? kChannels : n_ch_run;
+  const float* vals = tg.vals;
+  const float opacity = tg.opacity;
+  const Sym2 conic = tg.conic;
+  const int row = ly * kTileSize + lx0;
+  float* T = s.T + row;
+  float* behind = s.behind + row;
+  const float* T_final = s.T_final + row;
+  const float* alpha_minus_bg = s.alpha_minus_bg + row;
+  const float* g_row = up_ch + row;
+  const float* alpha_row = s.alpha_row + lx0;
+  const float* gauss_row = s.gauss_row + lx0;
+  float lane[kLanes], weight[kLanes], vals_dot_g[kLanes];
+  // Lane flags as 0/1 floats: bools would keep GCC from vectorising.
+#pragma omp simd
+  for (int i = 0; i < kLanes; ++i) {
+    lane[i] = static_cast<float>((on >> (lx0 + i)) & 1u);
+    const float alpha = alpha_row[i] * lane[i];
+    T[i] /= 1.0f - alpha;  // other lanes: T / 1, unchanged
+    weight[i] = alpha * T[i];
+  }
+  // Four partial sums over the channels: one chain of n_ch dependent adds
+  // per lane was the hottest line of this pass.
+  float partial[4][kLanes] = {};
+  int c = 0;
+  for (; c + 4 <= n_ch; c += 4)
+    for (int j = 0; j < 4; ++j) {
+      const float* g = g_row + (c + j) * kTilePixels;
+      const float v = vals[c + j];
+#pragma omp simd
+      for (int i = 0; i < kLanes; ++i) partial[j][i] += v * g[i];
+    }
+  for (; c < n_ch; ++c) {
+    const float* g = g_row + c * kTilePixels;
+    const float v = vals[c];
+#pragma omp simd
+    for (int i = 0; i < kLanes; ++i) partial[0][i] += v * g[i];
+  }
+#pragma omp simd
+  for (int i = 0; i < kLanes; ++i)
+    vals_dot_g[i] = (partial[0][i] + partial[1][i]) + (partial[2][i] + partial[3][i]);
+  for (int c = ch0; c < ch1; ++c) {
+    const float* g = g_row + c * kTilePixels;
+    float* d = s.d_vals.data() + c * kTileSize + lx0;
+#pragma omp simd
+    for (int i = 0; i < kLanes; ++i) d[i] += weight[i] * g[i];
+  }
+#pragma omp simd
+  for (int i = 0; i < kLanes; ++i) {
+    const float alpha = alpha_row[i] * lane[i];
+    const float one_minus = 1.0f - alpha;
+    const float d_alpha =
+        (vals_dot_g[i] - behind[i]) * T[i] + alpha_minus_bg[i] * T_final[i] / one_minus;
+    behind[i] = lane[i] > 0.0f ? alpha * vals_dot_g[i] + one_minus * behind[i] : behind[i];
+    const float dx = static_cast<float>(b.x0 + lx0 + i) - tg.u;
+    const AlphaGradient ag =
+        alpha_backward(opacity, gauss_row[i], conic, dx, dy, lane[i] > 0.0f ? d_alpha : 0.0f);
+    s.d_mean_x[lx0 + i] += ag.mean2d.x;
+    s.d_mean_y[lx0 + i] += ag.mean2d.y;
+    s.d_conic_a[lx0 + i] += ag.conic.a;
+    s.d_conic_b[lx0 + i] += ag.conic.b;
+    s.d_conic_c[lx0 + i] += ag.conic.c;
+    s.d_opacity[lx0 + i] += ag.opacity;
+  }
 }
 
 // One tile, back to front over its list, Gaussians outer; the 16 pixels of a
@@ -104,15 +178,12 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
     }
     const int32_t gid = in.sorted_ids[begin + k];
     const TileGaussian tg = load_tile_gaussian(packed, b, gid);
-    const float* vals = tg.vals;
-    const float opacity = tg.opacity;
-    const Sym2 conic = tg.conic;
     bool touched = false;
     for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
       uint32_t on = s.row_active[ly] & tg.span;
       if (!on) continue;
       const float dy = static_cast<float>(b.y0 + ly) - tg.v;
-      on &= row_alphas(b, tg.u, dy, conic, opacity, s.alpha_row, s.gauss_row);
+      on &= row_alphas(b, on, tg.u, dy, tg.conic, tg.opacity, s.alpha_row, s.gauss_row);
       if (!on) continue;
       if (!touched) {
         std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
@@ -121,63 +192,15 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
               s.d_opacity[lx] = 0.0f;
         touched = true;
       }
-      float* T = s.T + ly * kTileSize;
-      float* behind = s.behind + ly * kTileSize;
-      const float* T_final = s.T_final + ly * kTileSize;
-      const float* alpha_minus_bg = s.alpha_minus_bg + ly * kTileSize;
-      const float* g_row = up_ch + ly * kTileSize;
-      float lane[kTileSize], weight[kTileSize], vals_dot_g[kTileSize];
-      // Lane flags as 0/1 floats: bools would keep GCC from vectorising.
-#pragma omp simd
-      for (int lx = 0; lx < kTileSize; ++lx) {
-        lane[lx] = static_cast<float>((on >> lx) & 1u);
-        const float alpha = s.alpha_row[lx] * lane[lx];
-        T[lx] /= 1.0f - alpha;  // other lanes: T / 1, unchanged
-        weight[lx] = alpha * T[lx];
-      }
-      // Four partial sums over the channels: one chain of n_ch dependent adds
-      // per lane was the hottest line of this pass.
-      float partial[4][kTileSize] = {};
-      int c = 0;
-      for (; c + 4 <= n_ch; c += 4)
-        for (int j = 0; j < 4; ++j) {
-          const float* g = g_row + (c + j) * kTilePixels;
-          const float v = vals[c + j];
-#pragma omp simd
-          for (int lx = 0; lx < kTileSize; ++lx) partial[j][lx] += v * g[lx];
-        }
-      for (; c < n_ch; ++c) {
-        const float* g = g_row + c * kTilePixels;
-        const float v = vals[c];
-#pragma omp simd
-        for (int lx = 0; lx < kTileSize; ++lx) partial[0][lx] += v * g[lx];
-      }
-#pragma omp simd
-      for (int lx = 0; lx < kTileSize; ++lx)
-        vals_dot_g[lx] = (partial[0][lx] + partial[1][lx]) + (partial[2][lx] + partial[3][lx]);
-      for (int c = ch0; c < ch1; ++c) {
-        const float* g = g_row + c * kTilePixels;
-        float* d = s.d_vals.data() + c * kTileSize;
-#pragma omp simd
-        for (int lx = 0; lx < kTileSize; ++lx) d[lx] += weight[lx] * g[lx];
-      }
-#pragma omp simd
-      for (int lx = 0; lx < kTileSize; ++lx) {
-        const float alpha = s.alpha_row[lx] * lane[lx];
-        const float one_minus = 1.0f - alpha;
-        const float d_alpha =
-            (vals_dot_g[lx] - behind[lx]) * T[lx] + alpha_minus_bg[lx] * T_final[lx] / one_minus;
-        behind[lx] = lane[lx] > 0.0f ? alpha * vals_dot_g[lx] + one_minus * behind[lx] : behind[lx];
-        const float dx = static_cast<float>(b.x0 + lx) - tg.u;
-        const AlphaGradient ag = alpha_backward(opacity, s.gauss_row[lx], conic, dx, dy,
-                                                lane[lx] > 0.0f ? d_alpha : 0.0f);
-        s.d_mean_x[lx] += ag.mean2d.x;
-        s.d_mean_y[lx] += ag.mean2d.y;
-        s.d_conic_a[lx] += ag.conic.a;
-        s.d_conic_b[lx] += ag.conic.b;
-        s.d_conic_c[lx] += ag.conic.c;
-        s.d_opacity[lx] += ag.opacity;
-      }
+      // Half a row when its pixels all lie in one half (as row_alphas evaluated them).
+      constexpr int kHalf = kTileSize / 2;
+      constexpr uint32_t kLowHalf = (1u << kHalf) - 1u;
+      if ((on & ~kLowHalf) == 0u)
+        backward_row<kChannels, kHalf>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
+      else if ((on & kLowHalf) == 0u)
+        backward_row<kChannels, kHalf>(s, b, tg, ly, kHalf, on, dy, up_ch, n_ch, ch0, ch1);
+      else
+        backward_row<kChannels, kTileSize>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
     }
     if (!touched) continue;
     float* slot = grads + static_cast<size_t>(gid) * stride;

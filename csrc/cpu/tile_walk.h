@@ -36,6 +36,14 @@ constexpr int kTilePixels = kTileSize * kTileSize;
 #define GS3LAM_TILE_KERNEL
 #endif
 
+// Helpers of the tile kernels: inlined into each clone, so they are compiled
+// for its instruction set (a call would run the baseline code).
+#if defined(__GNUC__) || defined(__clang__)
+#define GS3LAM_INLINE inline __attribute__((always_inline))
+#else
+#define GS3LAM_INLINE inline
+#endif
+
 // Tile lists visit Gaussians in depth order: fetch the record of the Gaussian
 // this many entries ahead.
 constexpr int kPrefetchDistance = 8;
@@ -86,34 +94,51 @@ inline uint32_t column_mask(const LocalRange& l) {
   return l.lx0 >= l.lx1 ? 0u : ((1u << l.lx1) - 1u) & ~((1u << l.lx0) - 1u);
 }
 
-// Bit lx set where v[lx] > 0, for the 16 floats of a tile row.
-inline uint32_t positive_mask(const float* v) {
+// Bit i set where v[i] > 0, for kLanes (a multiple of 4) floats.
+template <int kLanes>
+GS3LAM_INLINE uint32_t positive_mask(const float* v) {
 #if defined(__SSE__) || defined(__x86_64__)
   const __m128 zero = _mm_setzero_ps();
   uint32_t mask = 0u;
-  for (int i = 0; i < kTileSize; i += 4)
+  for (int i = 0; i < kLanes; i += 4)
     mask |= static_cast<uint32_t>(_mm_movemask_ps(_mm_cmpgt_ps(_mm_loadu_ps(v + i), zero))) << i;
   return mask;
 #else
   uint32_t mask = 0u;
-  for (int lx = 0; lx < kTileSize; ++lx) mask |= static_cast<uint32_t>(v[lx] > 0.0f) << lx;
+  for (int i = 0; i < kLanes; ++i) mask |= static_cast<uint32_t>(v[i] > 0.0f) << i;
   return mask;
 #endif
 }
 
-// Alpha (0 = skipped) and exp(power) of one Gaussian at the 16 pixel centres
-// of a tile row, evaluated branch-free so the loop vectorises; returns the bit
-// mask of pixels with alpha > 0.
-inline uint32_t row_alphas(const TileBox& b, float u, float dy, Sym2 conic, float opacity,
-                           float* __restrict__ alpha, float* __restrict__ gauss) {
+// Alpha (0 = skipped) and exp(power) of one Gaussian at kLanes pixel centres
+// of a tile row from column lx0 on, evaluated branch-free so the loop
+// vectorises; returns the bit mask (tile columns) of pixels with alpha > 0.
+template <int kLanes>
+GS3LAM_INLINE uint32_t row_alphas_from(const TileBox& b, int lx0, float u, float dy, Sym2 conic,
+                                       float opacity, float* __restrict__ alpha,
+                                       float* __restrict__ gauss) {
 #pragma omp simd
-  for (int lx = 0; lx < kTileSize; ++lx) {
-    const float dx = static_cast<float>(b.x0 + lx) - u;
+  for (int i = 0; i < kLanes; ++i) {
+    const float dx = static_cast<float>(b.x0 + lx0 + i) - u;
     const AlphaSample s = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
-    alpha[lx] = s.alpha;
-    gauss[lx] = s.gauss;
+    alpha[lx0 + i] = s.alpha;
+    gauss[lx0 + i] = s.gauss;
   }
-  return positive_mask(alpha);
+  return positive_mask<kLanes>(alpha + lx0) << lx0;
+}
+
+// row_alphas_from over the pixels of `wanted` (tile column bits): half a row
+// when they all lie in one half (most rows of small Gaussians), else all 16.
+// Entries of alpha and gauss outside the evaluated lanes are left as they were.
+GS3LAM_INLINE uint32_t row_alphas(const TileBox& b, uint32_t wanted, float u, float dy, Sym2 conic,
+                                  float opacity, float* alpha, float* gauss) {
+  constexpr int kHalf = kTileSize / 2;
+  constexpr uint32_t kLowHalf = (1u << kHalf) - 1u;
+  if ((wanted & ~kLowHalf) == 0u)
+    return row_alphas_from<kHalf>(b, 0, u, dy, conic, opacity, alpha, gauss);
+  if ((wanted & kLowHalf) == 0u)
+    return row_alphas_from<kHalf>(b, kHalf, u, dy, conic, opacity, alpha, gauss);
+  return row_alphas_from<kTileSize>(b, 0, u, dy, conic, opacity, alpha, gauss);
 }
 
 inline int lowest_bit(uint32_t m) {
