@@ -193,12 +193,10 @@ GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs
         touched = true;
       }
       // Half a row when its pixels all lie in one half (as row_alphas evaluated them).
-      constexpr int kHalf = kTileSize / 2;
-      constexpr uint32_t kLowHalf = (1u << kHalf) - 1u;
-      if ((on & ~kLowHalf) == 0u)
-        backward_row<kChannels, kHalf>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
-      else if ((on & kLowHalf) == 0u)
-        backward_row<kChannels, kHalf>(s, b, tg, ly, kHalf, on, dy, up_ch, n_ch, ch0, ch1);
+      if ((on & ~kLowHalfRow) == 0u)
+        backward_row<kChannels, kHalfRow>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
+      else if ((on & kLowHalfRow) == 0u)
+        backward_row<kChannels, kHalfRow>(s, b, tg, ly, kHalfRow, on, dy, up_ch, n_ch, ch0, ch1);
       else
         backward_row<kChannels, kTileSize>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
     }

@@ -127,17 +127,21 @@ GS3LAM_INLINE uint32_t row_alphas_from(const TileBox& b, int lx0, float u, float
   return positive_mask<kLanes>(alpha + lx0) << lx0;
 }
 
+// Half tile rows: lanes [0, 8) are the bits of kLowHalfRow, lanes [8, 16) the others.
+// (The half's offset stays a compile-time constant at each call: a run-time
+// offset made both passes 4-7 % slower.)
+constexpr int kHalfRow = kTileSize / 2;
+constexpr uint32_t kLowHalfRow = (1u << kHalfRow) - 1u;
+
 // row_alphas_from over the pixels of `wanted` (tile column bits): half a row
 // when they all lie in one half (most rows of small Gaussians), else all 16.
 // Entries of alpha and gauss outside the evaluated lanes are left as they were.
 GS3LAM_INLINE uint32_t row_alphas(const TileBox& b, uint32_t wanted, float u, float dy, Sym2 conic,
                                   float opacity, float* alpha, float* gauss) {
-  constexpr int kHalf = kTileSize / 2;
-  constexpr uint32_t kLowHalf = (1u << kHalf) - 1u;
-  if ((wanted & ~kLowHalf) == 0u)
-    return row_alphas_from<kHalf>(b, 0, u, dy, conic, opacity, alpha, gauss);
-  if ((wanted & kLowHalf) == 0u)
-    return row_alphas_from<kHalf>(b, kHalf, u, dy, conic, opacity, alpha, gauss);
+  if ((wanted & ~kLowHalfRow) == 0u)
+    return row_alphas_from<kHalfRow>(b, 0, u, dy, conic, opacity, alpha, gauss);
+  if ((wanted & kLowHalfRow) == 0u)
+    return row_alphas_from<kHalfRow>(b, kHalfRow, u, dy, conic, opacity, alpha, gauss);
   return row_alphas_from<kTileSize>(b, 0, u, dy, conic, opacity, alpha, gauss);
 }
 
