@@ -454,6 +454,15 @@ class TrackingConfig(_Section):
     keep_best_pose: bool = _field(
         True, "Keep the pose of the step with the lowest loss instead of the last.", "DESIGN §4"
     )
+    stop_tolerance: float = _field(
+        0.0,
+        "Stop a frame's tracking early once the best loss fell by less than this fraction over "
+        "the last stop_window iterations; 0 = always run all iterations (the paper).",
+        "ours (speed)",
+    )
+    stop_window: int = _field(
+        20, "Iterations between the early-stop checks (one host read each).", "ours (speed)"
+    )
     use_gt_poses: bool = _field(
         False,
         "Take every frame's pose from the dataset (relative to frame 0, which stays at the "
@@ -487,6 +496,8 @@ class TrackingConfig(_Section):
         ratio = self.lost_loss_ratio
         self._require("lost_loss_ratio", ratio == 0 or ratio > 1, "0 (off) or > 1")
         self._at_least("lost_history", 1)
+        self._require("stop_tolerance", 0.0 <= self.stop_tolerance < 1.0, "in [0, 1)")
+        self._at_least("stop_window", 1)
 
 
 @dataclass(frozen=True)

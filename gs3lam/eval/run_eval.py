@@ -218,8 +218,8 @@ def _rendering_metrics(slam, ev: Evaluation, every: int, use_lpips: bool, metric
 
 
 LOG_COLUMNS = ("tracking_loss", "mapping_loss", "gaussians", "added", "pruned",
-               "tracking_ms_per_iteration", "mapping_ms_per_iteration", "seconds",
-               "peak_rss_mib", "cuda_max_allocated_mib")  # fmt: skip
+               "tracking_iterations", "tracking_ms_per_iteration", "mapping_ms_per_iteration",
+               "seconds", "peak_rss_mib", "cuda_max_allocated_mib")  # fmt: skip
 
 
 def log_columns(logs) -> dict[str, dict[int, float]]:
@@ -235,6 +235,9 @@ def _run_statistics(slam, ev: Evaluation, metrics: dict, text: dict) -> None:
     if tracked:
         metrics["tracking_ms_per_iteration"] = _nanmean(
             [log.tracking_ms_per_iteration for log in tracked]
+        )
+        metrics["tracking_iterations_per_frame"] = _nanmean(
+            [log.tracking_iterations for log in tracked]
         )
         metrics["mapping_ms_per_iteration"] = _nanmean(
             [log.mapping_ms_per_iteration for log in tracked]
@@ -255,6 +258,10 @@ def _run_statistics(slam, ev: Evaluation, metrics: dict, text: dict) -> None:
     text["tracking_ms_per_iteration"] = (
         "Wall time of a frame's tracking loop divided by its iterations, mean over frames "
         "after the first (each iteration: render, loss, backward, Adam step)."
+    )
+    text["tracking_iterations_per_frame"] = (
+        "Tracking iterations run per frame, mean over frames after the first: "
+        "tracking.iterations, or fewer where tracking.stop_tolerance stopped a frame early."
     )
     text["mapping_ms_per_iteration"] = (
         "Wall time of a frame's mapping loop divided by its iterations, mean over frames "

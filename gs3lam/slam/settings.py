@@ -21,6 +21,8 @@ def tracking_settings(cfg: Config) -> TrackingSettings:
         depth_outlier_factor=t.depth_outlier_factor,
         use_observed_mask=t.use_observed_mask,
         keep_best_pose=t.keep_best_pose,
+        stop_tolerance=t.stop_tolerance,
+        stop_window=t.stop_window,
         normalize_ce=cfg.semantics.normalize_ce,
     )
 

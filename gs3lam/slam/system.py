@@ -53,6 +53,7 @@ class FrameLog:
     skipped_steps: int = 0  # tracking and mapping steps not taken (non-finite loss or gradient)
     lost: bool = False  # tracking lost even after re-initialising: the frame was not mapped
     rolled_back: bool = False  # the frame's mapping made the map non-finite and was undone
+    tracking_iterations: int = 0  # run on this frame (fewer than asked after an early stop)
 
 
 @dataclass
@@ -169,13 +170,14 @@ class Slam:
         i = s.next_frame
         start = time.perf_counter()
         frame = self.frame(i)
-        track_loss, track_ms, added, skipped, lost = float("nan"), 0.0, 0, 0, False
+        track_loss, track_ms, track_its, added, skipped, lost = float("nan"), 0.0, 0, 0, 0, False
         if i == 0:
             mapped, added = self._initialise(frame)
         else:
             tracked, skipped, lost = self._track(frame)
             s.poses.append(tracked.c2w)
             track_loss, track_ms = tracked.best_loss, 1e3 * tracked.seconds_per_iteration
+            track_its = tracked.iterations
             if lost:  # a wrong pose would write wrong geometry into the map: leave it alone
                 mapped = MappingResult(float("nan"), float("nan"), 0, 0.0)
             else:
@@ -210,6 +212,7 @@ class Slam:
             skipped_steps=skipped,
             lost=lost,
             rolled_back=mapped.rolled_back,
+            tracking_iterations=track_its,
         )
         s.logs.append(log)
         s.next_frame = i + 1

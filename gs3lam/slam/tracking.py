@@ -30,6 +30,10 @@ class TrackingSettings:
     use_observed_mask: bool  # False: the "w/o M_obs" ablation (all valid-depth pixels)
     keep_best_pose: bool  # False: keep the last iterate instead of the lowest-loss one
     normalize_ce: bool = True  # divide the cross-entropy by ln K
+    # Early stop: after every stop_window iterations, stop once the best loss fell by less
+    # than stop_tolerance (a fraction) since the last check; 0 = run all iterations.
+    stop_tolerance: float = 0.0
+    stop_window: int = 20
 
 
 @dataclass(frozen=True)
@@ -40,6 +44,7 @@ class TrackingResult:
     seconds_per_iteration: float
     # Steps with a non-finite loss, gradient or update, not taken (the pose rolled back).
     skipped_steps: int = 0
+    iterations: int = 0  # iterations run (fewer than asked after an early stop)
 
 
 def observed_mask(
@@ -105,7 +110,8 @@ def track_frame(
     """Adam on the world-to-camera quaternion and translation; keeps the best pose.
 
     The loop never waits for the GPU: the best pose is kept on the device and
-    the losses are read once, at the end. on_iteration: called at every
+    the losses are read once, at the end (with an early stop, also once every
+    stop_window iterations). on_iteration: called at every
     iteration boundary (before the first iteration, between iterations, after
     the last), e.g. by gs3lam-bench to time each iteration.
     """
@@ -122,6 +128,8 @@ def track_frame(
     best_loss = torch.full((), float("inf"), device=field.device)
     first_loss = torch.full((), float("nan"), device=field.device)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
+    window_start_loss = best_loss.clone()  # inf: the first window always counts as progress
+    ran = 0
     start = time.perf_counter()
     try:
         # The map is frozen while tracking: activate it once for all iterations.
@@ -143,6 +151,12 @@ def track_frame(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             skipped += step_if_finite(opt, quat, trans, value)
+            ran = it + 1
+            if s.stop_tolerance > 0 and ran % s.stop_window == 0 and ran < s.iterations:
+                # The loop's only host read, once a window: has the best loss still moved?
+                if not bool(best_loss < (1.0 - s.stop_tolerance) * window_start_loss):
+                    break
+                window_start_loss = best_loss.clone()
         if on_iteration is not None:
             on_iteration()
     finally:
@@ -158,8 +172,9 @@ def track_frame(
         c2w=torch.tensor(host[:16], dtype=torch.float64).reshape(4, 4),
         best_loss=best_value,
         first_loss=first_value,
-        seconds_per_iteration=elapsed / max(1, s.iterations),
+        seconds_per_iteration=elapsed / max(1, ran),
         skipped_steps=int(skipped_value),
+        iterations=ran,
     )
 
 

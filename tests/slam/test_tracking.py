@@ -79,6 +79,29 @@ def test_tracking_recovers_a_perturbed_pose(mapped, seed):
     assert result.c2w.dtype == torch.float64 and result.c2w.shape == (4, 4)
 
 
+def test_early_stop_ends_a_converged_frame_early(mapped):
+    field, decoder, frame, cfg, ignore = mapped
+    s = settings(cfg, stop_tolerance=0.01, stop_window=10)
+    result = track_frame(field, decoder, frame, frame.gt_c2w, s, ignore)
+    # From the true pose the loss barely moves: the check after the second window stops it.
+    assert result.iterations == 20
+    t, r = pose_error(result.c2w, frame.gt_c2w)
+    assert t < 1e-3 and r < 0.05
+    assert track_frame(field, decoder, frame, frame.gt_c2w, settings(cfg), ignore).iterations == (
+        TRACK_ITERATIONS
+    )
+
+
+def test_early_stop_keeps_tracking_while_the_loss_falls(mapped):
+    field, decoder, frame, cfg, ignore = mapped
+    gt = frame.gt_c2w
+    s = settings(cfg, stop_tolerance=1e-3, stop_window=10)
+    result = track_frame(field, decoder, frame, perturb_pose(gt, 0.015, 1.0, 0), s, ignore)
+    assert 20 < result.iterations <= TRACK_ITERATIONS
+    t, r = pose_error(result.c2w, gt)
+    assert t < 2e-3 and r < 0.1, f"{1e3 * t:.2f} mm, {r:.3f} degrees after {result.iterations}"
+
+
 def test_tracking_from_the_true_pose_stays_there(mapped):
     field, decoder, frame, cfg, ignore = mapped
     result = track_frame(field, decoder, frame, frame.gt_c2w, settings(cfg), ignore)
