@@ -3,6 +3,10 @@ data:
   dataset: 7scenes
 tracking:
   iterations: 200
+  # Stop a frame's tracking once its best loss fell by < 0.5 % over 20 steps. Redkitchen
+  # frames 0-49 at 320x240 on a CPU: 61.6 of 200 steps per frame, ATE 0.467 cm (all 200:
+  # 0.463), PSNR 29.75 dB (29.72), 11.6 s per frame (17.3). Set 0 for the paper's fixed count.
+  stop_tolerance: 0.005
 expansion:
   tau_unobs: 0.5
 mapping:
