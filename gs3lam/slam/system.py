@@ -53,7 +53,9 @@ class FrameLog:
     skipped_steps: int = 0  # tracking and mapping steps not taken (non-finite loss or gradient)
     lost: bool = False  # tracking lost even after re-initialising: the frame was not mapped
     rolled_back: bool = False  # the frame's mapping made the map non-finite and was undone
-    tracking_iterations: int = 0  # run on this frame (fewer than asked after an early stop)
+    # Tracking iterations run (of the kept attempt if a lost track was retried); fewer than
+    # tracking.iterations after an early stop.
+    tracking_iterations: int = 0
 
 
 @dataclass
