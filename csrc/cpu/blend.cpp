@@ -17,8 +17,9 @@ struct ForwardScratch {
 };
 
 // One tile, Gaussians outer and pixels inner: each Gaussian's data is read once
-// per tile. Per row, alphas are computed for all 16 pixels at once (vectorised)
-// and bit masks then visit only active, contributing pixels.
+// per tile. Per row, alphas are computed for the row's 16 pixels at once, or 8
+// when the pixels still to do lie in one half (vectorised), and bit masks then
+// visit only active, contributing pixels.
 // kChannels: the channel count when fixed at compile time (with_channel_count).
 template <int kChannels>
 GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,

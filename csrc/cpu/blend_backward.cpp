@@ -118,7 +118,8 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
 }
 
 // One tile, back to front over its list, Gaussians outer; the 16 pixels of a
-// tile row are updated together (lanes that do not take the Gaussian get zero
+// tile row (8 when half a row holds those taking the Gaussian) are updated
+// together (lanes that do not take the Gaussian get zero
 // weight), so the per-pixel work vectorises. The transmittance is recovered by
 // division (T_before = T_after / (1 - alpha)).
 // kChannels: the channel count when fixed at compile time (with_channel_count).
