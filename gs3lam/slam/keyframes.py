@@ -54,16 +54,15 @@ def covisible_keyframes(
     cam = torch.stack([(u - K[0, 2]) * d / K[0, 0], (v - K[1, 2]) * d / K[1, 1], d], dim=-1)
     c2w = current_c2w.to(cam)
     world = cam @ c2w[:3, :3].T + c2w[:3, 3]
-    overlaps = []
-    for kf in keyframes:
-        w2c = invert_rigid(kf.c2w.to(world))
-        p = world @ w2c[:3, :3].T + w2c[:3, 3]
-        z = p[:, 2]
-        px = K[0, 0] * p[:, 0] / z + K[0, 2]
-        py = K[1, 1] * p[:, 1] / z + K[1, 2]
-        inside = (z > 0) & (px >= 0) & (px <= current.width - 1) & (py >= 0)
-        inside &= py <= current.height - 1
-        overlaps.append(float(inside.double().mean()))
+    # All keyframes at once: [F, S, 3] camera points, one host read for the F overlaps.
+    w2c = invert_rigid(torch.stack([kf.c2w for kf in keyframes]).to(world))
+    p = world @ w2c[:, :3, :3].transpose(1, 2) + w2c[:, None, :3, 3]
+    z = p[..., 2]
+    px = K[0, 0] * p[..., 0] / z + K[0, 2]
+    py = K[1, 1] * p[..., 1] / z + K[1, 2]
+    inside = (z > 0) & (px >= 0) & (px <= current.width - 1) & (py >= 0)
+    inside &= py <= current.height - 1
+    overlaps = inside.double().mean(dim=1).tolist()
     order = sorted(range(len(keyframes)), key=lambda i: -overlaps[i])
     return [i for i in order[:window] if overlaps[i] > 0]
 

@@ -84,10 +84,10 @@ def pose_matrix(quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
 
 
 def invert_rigid(T: torch.Tensor) -> torch.Tensor:
-    """Inverse of a [4, 4] rigid transform (R^T, -R^T t)."""
-    R, t = T[:3, :3], T[:3, 3:]
-    top = torch.cat([R.T, -R.T @ t], dim=1)
-    return torch.cat([top, T[3:]], dim=0)
+    """Inverse of rigid transforms [..., 4, 4]: (R^T, -R^T t)."""
+    R_t, t = T[..., :3, :3].transpose(-1, -2), T[..., :3, 3:]
+    top = torch.cat([R_t, -R_t @ t], dim=-1)
+    return torch.cat([top, T[..., 3:, :]], dim=-2)
 
 
 def predict_constant_velocity(
