@@ -66,26 +66,34 @@ inline TileBox tile_box(const Camera& cam, int64_t tile) {
 // Pixels of the tile that may lie inside the Gaussian's footprint (the
 // ellipse of core/bin.h: 3 sigma, or less where alpha would fall below 1/255),
 // as local half-open ranges [lx0, lx1) x [ly0, ly1); empty when lx0 >= lx1.
-// The ellipse's half extents are sqrt(limit cov_xx) and sqrt(limit cov_yy)
-// (cov = conic^-1), often much less than the radius of its major axis; the
-// exact per-pixel test still decides.
+// The exact per-pixel test still decides.
 struct LocalRange {
   int lx0, lx1, ly0, ly1;
 };
 
-inline LocalRange gaussian_range(const TileBox& b, float u, float v, int radius, Sym2 conic,
-                                 float opacity) {
-  const float det = conic.a * conic.c - conic.b * conic.b;
+// The footprint's half extents in x and y, the same for every tile: sqrt(limit
+// cov_xx) and sqrt(limit cov_yy) (cov = conic^-1), often much less than the
+// radius of its major axis. Negative when the Gaussian contributes nowhere.
+struct HalfExtents {
+  float x, y;
+};
+
+inline HalfExtents footprint_half_extents(Sym2 conic, float opacity, int radius) {
   const float limit = footprint_limit(opacity);
+  if (!(limit >= 0.0f)) return {-1.0f, -1.0f};
+  const float det = conic.a * conic.c - conic.b * conic.b;
   const float r = static_cast<float>(radius);
+  return {footprint_half_extent(limit, conic.c / det, r),
+          footprint_half_extent(limit, conic.a / det, r)};
+}
+
+inline LocalRange gaussian_range(const TileBox& b, float u, float v, HalfExtents e) {
   LocalRange l{0, 0, 0, 0};
-  if (!(limit >= 0.0f)) return l;  // contributes nowhere
-  const float ex = footprint_half_extent(limit, conic.c / det, r);
-  const float ey = footprint_half_extent(limit, conic.a / det, r);
-  l.lx0 = static_cast<int>(std::max(std::ceil(u - ex) - b.x0, 0.0f));
-  l.lx1 = static_cast<int>(std::min(std::floor(u + ex) - b.x0 + 1.0f, static_cast<float>(b.w)));
-  l.ly0 = static_cast<int>(std::max(std::ceil(v - ey) - b.y0, 0.0f));
-  l.ly1 = static_cast<int>(std::min(std::floor(v + ey) - b.y0 + 1.0f, static_cast<float>(b.h)));
+  if (!(e.x >= 0.0f)) return l;  // contributes nowhere
+  l.lx0 = static_cast<int>(std::max(std::ceil(u - e.x) - b.x0, 0.0f));
+  l.lx1 = static_cast<int>(std::min(std::floor(u + e.x) - b.x0 + 1.0f, static_cast<float>(b.w)));
+  l.ly0 = static_cast<int>(std::max(std::ceil(v - e.y) - b.y0, 0.0f));
+  l.ly1 = static_cast<int>(std::min(std::floor(v + e.y) - b.y0 + 1.0f, static_cast<float>(b.h)));
   return l;
 }
 
@@ -213,10 +221,11 @@ inline void prefetch_lines(const float* p, int floats, bool write = false) {
 }
 
 // What the blending passes read of each visible Gaussian, packed into one
-// cache-line-aligned record: u, v, conic (3), opacity, radius, pad, then the
-// blended channels. Tile lists visit Gaussians in depth order, i.e. randomly
-// in memory, and the passes were bound by the latency of those loads: one
-// record costs one or two cache misses instead of one per input array.
+// cache-line-aligned record: u, v, conic (3), opacity, the footprint's half
+// extents (2, computed once here rather than per tile), then the blended
+// channels. Tile lists visit Gaussians in depth order, i.e. randomly in
+// memory, and the passes were bound by the latency of those loads: one record
+// costs one or two cache misses instead of one per input array.
 // The forward pass packs the records into a caller-owned buffer of
 // buffer_floats() floats; the backward pass reads the same buffer again.
 class PackedGaussians {
@@ -246,8 +255,9 @@ class PackedGaussians {
       r[1] = in.means2d[2 * g + 1];
       for (int c = 0; c < 3; ++c) r[2 + c] = in.conics[3 * g + c];
       r[5] = in.opacities[g];
-      r[6] = static_cast<float>(in.radii[g]);
-      r[7] = 0.0f;
+      const HalfExtents e = footprint_half_extents({r[2], r[3], r[4]}, r[5], in.radii[g]);
+      r[6] = e.x;
+      r[7] = e.y;
       for (int c = 0; c < 3; ++c) r[kChannels + c] = in.colors[3 * g + c];
       r[kChannels + 3] = in.depths[g];
       const float* f = in.features + static_cast<int64_t>(C) * g;
@@ -280,7 +290,7 @@ inline TileGaussian load_tile_gaussian(const PackedGaussians& packed, const Tile
   t.v = r[1];
   t.conic = {r[2], r[3], r[4]};
   t.opacity = r[5];
-  t.range = gaussian_range(b, t.u, t.v, static_cast<int>(r[6]), t.conic, t.opacity);
+  t.range = gaussian_range(b, t.u, t.v, {r[6], r[7]});
   t.span = column_mask(t.range);
   t.vals = r + PackedGaussians::kChannels;
   return t;
