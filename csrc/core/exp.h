@@ -1,8 +1,8 @@
 // exp(x) for the Gaussian falloff. On the CPU it is plain float arithmetic so
 // the compiler can vectorise it across a row of pixels (libm's expf is a call
-// it cannot vectorise); on the GPU it is the hardware exponential. Requires x in [-87, 88] (the
-// rasterizer passes
-// [-4.5, 0]); relative error below 2e-7 there.
+// it cannot vectorise); on the GPU it is the hardware exponential. Requires x
+// in [-87, 88] (the rasterizer passes [-4.5, 0]); relative error below 2e-7
+// there (1.8e-7 measured on [-4.6, 0]).
 #pragma once
 
 #include <cstring>
