@@ -10,6 +10,12 @@ tracking:
 expansion:
   tau_unobs: 0.5
 mapping:
-  iterations: 150
+  # LCKM and half the paper's 150 steps: redkitchen frames 0-49 at 320x240 on a CPU,
+  # PSNR 30.27 dB (RSKM with 150 steps: 29.75), ATE 0.472 cm (0.467), depth L1 1.42 cm
+  # (1.46), 7.6 s per frame (11.6). LCKM with 150 steps: 30.25 dB, 0.466 cm, 13.6 s.
+  # The camera sweeps through the kitchen, so the keyframes that share its view are the
+  # ones worth refining; the paper's RSKM comparison is on Replica.
+  iterations: 75
+  keyframe_strategy: lckm
   lckm_window: 20
   scene_radius_depth_ratio: 2
