@@ -406,7 +406,10 @@ def test_dataset_settings_follow_the_paper():
         assert real.expansion.tau_unobs == 0.5
     for tum_like in (tum, kitchen, load_config("tum_fr1_desk")):
         assert 200 <= tum_like.tracking.iterations <= 360
+    for tum_like in (tum, load_config("tum_fr1_desk")):
         assert tum_like.mapping.iterations == 150
+    # 7-Scenes departs from the paper on purpose (configs/7scenes.yaml gives the measurements).
+    assert (kitchen.mapping.keyframe_strategy, kitchen.mapping.iterations) == ("lckm", 75)
 
 
 # --- ablations ------------------------------------------------------------------------------
