@@ -44,3 +44,17 @@ def test_pose_matrix_in_float32_matches_float64():
     assert T32.dtype == torch.float32
     assert torch.allclose(T32.double(), pose_matrix(q.double(), t.double()), atol=1e-6)
     assert torch.allclose(invert_rigid(T32) @ T32, torch.eye(4), atol=1e-6)
+
+
+def test_invert_rigid_inverts_a_batch_as_each_matrix_alone():
+    g = torch.Generator().manual_seed(3)
+    T = torch.stack([
+        pose_matrix(torch.randn(4, generator=g, dtype=torch.float64),
+                    torch.randn(3, generator=g, dtype=torch.float64))
+        for _ in range(5)
+    ]).reshape(5, 1, 4, 4)  # fmt: skip
+    inv = invert_rigid(T)
+    assert inv.shape == (5, 1, 4, 4)
+    for i in range(5):
+        assert torch.allclose(inv[i, 0], invert_rigid(T[i, 0]), rtol=0, atol=1e-14)
+        assert torch.allclose(inv[i, 0] @ T[i, 0], torch.eye(4, dtype=torch.float64), atol=1e-12)
