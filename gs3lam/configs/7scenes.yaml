@@ -13,6 +13,8 @@ mapping:
   # LCKM and half the paper's 150 steps: redkitchen frames 0-49 at 320x240 on a CPU,
   # PSNR 30.27 dB (RSKM with 150 steps: 29.75), ATE 0.472 cm (0.467), depth L1 1.42 cm
   # (1.46), 7.6 s per frame (11.6). LCKM with 150 steps: 30.25 dB, 0.466 cm, 13.6 s.
+  # At 640x480 on one H100 (shared by five runs): 28.43 dB (28.11), 0.466 cm (0.470),
+  # 1.64 s per frame (2.23).
   # The camera sweeps through the kitchen, so the keyframes that share its view are the
   # ones worth refining; the paper's RSKM comparison is on Replica.
   iterations: 75
