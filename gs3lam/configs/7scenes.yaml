@@ -16,7 +16,8 @@ mapping:
   # At 640x480 on one H100 (shared by five runs): 28.43 dB (28.11), 0.466 cm (0.470),
   # 1.64 s per frame (2.23).
   # The camera sweeps through the kitchen, so the keyframes that share its view are the
-  # ones worth refining; the paper's RSKM comparison is on Replica.
+  # ones worth refining; the paper's RSKM comparison is on Replica. Past frame ~60 the
+  # images blur and the track drifts with either strategy (frames 0-299: 2.47 cm).
   iterations: 75
   keyframe_strategy: lckm
   lckm_window: 20
