@@ -263,6 +263,13 @@ class DataConfig(_Section):
         None,
         "[width, height] to resize the frames to (intrinsics scaled to match); null = native.",
     )
+    color_intrinsics: Optional[tuple[float, float, float, float]] = _field(
+        None,
+        "[fx, fy, cx, cy] of the colour camera at the native resolution, for data whose colour "
+        "is not registered to depth (7-Scenes): colour is resampled into the depth camera, "
+        "taken to share its optical centre (no baseline); null = already registered.",
+        "DESIGN §5",
+    )
     crop: int = _field(
         0,
         "Pixels cut from every side of the native frames before any resize (invalid borders, "
@@ -328,6 +335,10 @@ class DataConfig(_Section):
         if self.resize is not None:
             self._require("resize", min(self.resize) > 0, "[width, height] with both > 0")
         self._at_least("crop", 0)
+        if self.color_intrinsics is not None:
+            fx, fy, cx, cy = self.color_intrinsics
+            ok = all(math.isfinite(v) for v in self.color_intrinsics) and fx > 0 and fy > 0
+            self._require("color_intrinsics", ok, "[fx, fy, cx, cy], finite, fx and fy > 0")
         self._positive("time_tolerance")
         if self.label_remap is not None:
             ids = [raw for raw, _ in self.label_remap]

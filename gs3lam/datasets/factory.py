@@ -1,9 +1,9 @@
 """Opens the sequence a run configuration names, with its frame selection applied.
 
 The chain: format loader -> Relabelled (label map, remap, pseudo-labels, id range check) ->
-Subsequence (range, stride, crop, resize, depth truncation) -> SkipBadFrames (only with
-``data.skip_bad_frames``). Without it, a frame known to be bad at open time stops the run
-there, with the file named.
+Subsequence (range, stride, colour registration, crop, resize, depth truncation) ->
+SkipBadFrames (only with ``data.skip_bad_frames``). Without it, a frame known to be bad at
+open time stops the run there, with the file named.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ logger = logging.getLogger(__name__)
 
 
 class Subsequence(WrappedSequence):
-    """Frames first..last (inclusive, -1 = to the end) every `stride`, renumbered from 0,
-    with `crop` pixels cut from each side, then optionally resized to (width, height), and
-    with depth beyond `depth_trunc` dropped."""
+    """Frames first..last (inclusive, -1 = to the end) every `stride`, renumbered from 0;
+    colour resampled into the depth camera when `color_intrinsics` (fx, fy, cx, cy) are
+    given; `crop` pixels cut from each side, then optionally resized to (width, height), and
+    depth beyond `depth_trunc` dropped."""
 
     def __init__(
         self,
@@ -32,6 +33,7 @@ class Subsequence(WrappedSequence):
         resize: tuple[int, int] | None = None,
         depth_trunc: float | None = None,
         crop: int = 0,
+        color_intrinsics: tuple[float, float, float, float] | None = None,
     ):
         n = len(base)
         last = n - 1 if last < 0 else last
@@ -48,6 +50,9 @@ class Subsequence(WrappedSequence):
         self.cropped = (base.width - 2 * crop, base.height - 2 * crop)
         self.size = self.cropped if resize is None else tuple(resize)
         self.depth_trunc = depth_trunc
+        self.color_to_depth = None
+        if color_intrinsics is not None:
+            self.color_to_depth = color_to_depth_map(base.K, color_intrinsics)
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802
@@ -84,6 +89,12 @@ class Subsequence(WrappedSequence):
     def __getitem__(self, i: int) -> RGBDFrame:
         f = self.base[self.indices[i]]
         rgb, depth, labels = f.rgb, f.depth, f.labels
+        if self.color_to_depth is not None:
+            import cv2
+
+            rgb = cv2.warpAffine(rgb, self.color_to_depth, (rgb.shape[1], rgb.shape[0]),
+                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
         if self.crop:
             c = self.crop
             rgb, depth = rgb[c:-c, c:-c], depth[c:-c, c:-c]
@@ -107,6 +118,16 @@ class Subsequence(WrappedSequence):
             None if labels is None else np.ascontiguousarray(labels),
             f.timestamp,
         )
+
+
+def color_to_depth_map(
+    depth_K: np.ndarray, color_intrinsics: tuple[float, float, float, float]
+) -> np.ndarray:
+    """[2, 3] affine map from a depth pixel to the colour pixel that sees the same ray, for
+    cameras with one optical centre and parallel axes: u_c = fx_c (u - cx) / fx + cx_c."""
+    fx, fy, cx, cy = color_intrinsics
+    sx, sy = fx / depth_K[0, 0], fy / depth_K[1, 1]
+    return np.array([[sx, 0.0, cx - sx * depth_K[0, 2]], [0.0, sy, cy - sy * depth_K[1, 2]]])
 
 
 def _open_format(data: DataConfig) -> RGBDSequence:
@@ -160,7 +181,8 @@ def open_sequence(data: DataConfig) -> RGBDSequence:
     elif base.num_classes > 0:
         base = Relabelled(base)  # the id range check
     seq: RGBDSequence = Subsequence(base, data.first_frame, data.last_frame, data.stride,
-                                    data.resize, data.depth_trunc, data.crop)  # fmt: skip
+                                    data.resize, data.depth_trunc, data.crop,
+                                    data.color_intrinsics)  # fmt: skip
     bad = seq.known_bad_frames()
     if data.skip_bad_frames:
         return SkipBadFrames(seq)
