@@ -1,6 +1,13 @@
 # Microsoft 7-Scenes (640x480 Kinect v1, depth in mm, 0 = invalid): TUM-like real data.
 data:
   dataset: 7scenes
+  # Colour is not registered to depth: camera-intrinsics.txt (585) is the depth camera's, and
+  # the colour camera has the usual Kinect v1 colour focal length. Resampling colour into the
+  # depth camera cut the photometric disagreement between frames 0-45 and their neighbours
+  # 5 apart (ground-truth poses) from 0.0257 to 0.0192 mean absolute error; redkitchen frames
+  # 0-49 at 320x240 on a CPU: ATE 0.357 cm (unregistered: 0.472), depth L1 1.11 cm (1.42),
+  # PSNR 34.0 dB (30.3; against the registered colour).
+  color_intrinsics: [525, 525, 320, 240]
 tracking:
   iterations: 200
   # Stop a frame's tracking once its best loss fell by < 0.5 % over 20 steps. Redkitchen

@@ -410,6 +410,9 @@ def test_dataset_settings_follow_the_paper():
         assert tum_like.mapping.iterations == 150
     # 7-Scenes departs from the paper on purpose (configs/7scenes.yaml gives the measurements).
     assert (kitchen.mapping.keyframe_strategy, kitchen.mapping.iterations) == ("lckm", 75)
+    # Its colour is resampled into the depth camera; every other format comes registered.
+    assert kitchen.data.color_intrinsics == (525, 525, 320, 240)
+    assert (replica.data.color_intrinsics, tum.data.color_intrinsics) == (None, None)
 
 
 # --- ablations ------------------------------------------------------------------------------
