@@ -6,7 +6,9 @@ data:
   # depth camera cut the photometric disagreement between frames 0-45 and their neighbours
   # 5 apart (ground-truth poses) from 0.0257 to 0.0192 mean absolute error; redkitchen frames
   # 0-49 at 320x240 on a CPU: ATE 0.357 cm (unregistered: 0.472), depth L1 1.11 cm (1.42),
-  # PSNR 34.0 dB (30.3; against the registered colour).
+  # PSNR 34.0 dB (30.3; against the registered colour). Frames 0-149, where the images blur:
+  # ATE 1.84 cm (1.99), PSNR 26.4 dB (24.1), though frames 0-99 alone drift more (1.23 cm
+  # against 0.88).
   color_intrinsics: [525, 525, 320, 240]
 tracking:
   iterations: 200
