@@ -336,7 +336,7 @@ class DataConfig(_Section):
             self._require("resize", min(self.resize) > 0, "[width, height] with both > 0")
         self._at_least("crop", 0)
         if self.color_intrinsics is not None:
-            fx, fy, cx, cy = self.color_intrinsics
+            fx, fy = self.color_intrinsics[:2]
             ok = all(math.isfinite(v) for v in self.color_intrinsics) and fx > 0 and fy > 0
             self._require("color_intrinsics", ok, "[fx, fy, cx, cy], finite, fx and fy > 0")
         self._positive("time_tolerance")

@@ -239,13 +239,12 @@ def test_float_depth_in_metres(tmp_path):
     np.testing.assert_array_equal(f.depth[1:], truth[1].depth[1:])  # exact: no depth_scale
 
 
-def ray_pattern(K_or_fc, width: int, height: int) -> np.ndarray:
-    """RGB in [0, 1], a smooth function of each pixel's ray (x/z, y/z) for fx, fy, cx, cy."""
-    fx, fy, cx, cy = K_or_fc
+def ray_pattern(intrinsics, width: int, height: int) -> np.ndarray:
+    """RGB in [0, 1], a smooth function of each pixel's ray (x/z, y/z) for (fx, fy, cx, cy)."""
+    fx, fy, cx, cy = intrinsics
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     x, y = (u - cx) / fx, (v - cy) / fy
-    rgb = np.stack([0.5 + 0.4 * np.sin(3 * x), 0.5 + 0.4 * np.cos(2 * y), 0.5 + 0.3 * x * y], -1)
-    return rgb
+    return np.stack([0.5 + 0.4 * np.sin(3 * x), 0.5 + 0.4 * np.cos(2 * y), 0.5 + 0.3 * x * y], -1)
 
 
 def test_color_intrinsics_register_colour_to_the_depth_camera(tmp_path):
@@ -259,13 +258,14 @@ def test_color_intrinsics_register_colour_to_the_depth_camera(tmp_path):
     writers.write_rgb(root / "frame-000000.color.png", ray_pattern(color, w, h))
     depth_pattern = 255 * ray_pattern((K[0, 0], K[1, 1], K[0, 2], K[1, 2]), w, h)
     config = {"dataset": "7scenes", "root": str(root)}
-    raw = open_sequence(DataConfig(**config))[0].rgb.astype(np.float64) * 255
+    plain = open_sequence(DataConfig(**config))[0]
+    raw = plain.rgb.astype(np.float64) * 255
     registered = open_sequence(DataConfig(**config, color_intrinsics=color))[0]
     got = registered.rgb.astype(np.float64) * 255
     inner = (slice(2, -2), slice(2, -2))  # the border replicates the colour image's edge
     assert np.abs(got - depth_pattern)[inner].max() <= 2.0
     assert np.abs(raw - depth_pattern)[inner].max() > 20.0  # unregistered: visibly off
-    np.testing.assert_array_equal(registered.depth, open_sequence(DataConfig(**config))[0].depth)
+    np.testing.assert_array_equal(registered.depth, plain.depth)
 
 
 def test_color_intrinsics_are_checked():
