@@ -33,7 +33,7 @@ else()
 endif()
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(
-    _C PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-O3 -fno-trapping-math -ffp-contract=off -Wall -Wextra
+    _C PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-O3 -fno-trapping-math -fno-math-errno -ffp-contract=off -Wall -Wextra
                -Wno-unused-parameter>)
   # The blending passes may fuse multiply-adds: the x86-64-v3 clones of their tile kernels
   # then use FMA (backward about 10 %, forward 5 % faster). Elsewhere, and in the baseline

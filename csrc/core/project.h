@@ -85,40 +85,38 @@ GS3LAM_HD Sym2 project_covariance(const Mat23& T, const Sym3& S) {
   return out;
 }
 
+// Culled Gaussians (radius 0, zero mean2d and conic) are those outside the
+// depth range, with a zero or non-finite quaternion (NaN covariance), a
+// degenerate 2D covariance or a footprint off the image; NaN fails every test.
+// Decided by selects after computing everything, with no branch, so that the
+// CPU loop over Gaussians vectorises.
 GS3LAM_HD ProjectedGaussian project_gaussian(const Camera& cam, const float* mean,
                                              const float* quat, const float* scale,
                                              bool isotropic) {
-  ProjectedGaussian g;
-  g.radius = 0;
-  g.mean2d = {0.0f, 0.0f};
-  g.conic = {0.0f, 0.0f, 0.0f};
   const Vec3 p = mul(cam.R, Vec3{mean[0], mean[1], mean[2]}) + cam.t;
-  g.depth = p.z;
-  // Written so that NaN fails the test and is culled.
-  if (!(p.z >= cam.near_plane && p.z <= cam.far_plane)) return g;
-  if (!isotropic) {
-    const float qn = quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3];
-    if (!(qn > 0.0f)) return g;
-  }
   const Sym3 S = covariance_3d(quat, scale, isotropic);
   const Mat23 T = mul(projection_jacobian(cam, p), cam.R);
   Sym2 cov = project_covariance(T, S);
   cov.a += kEwaDilation;
   cov.c += kEwaDilation;
   const float det = cov.a * cov.c - cov.b * cov.b;
-  if (!(det > 0.0f)) return g;
   const float inv_det = 1.0f / det;
-  g.conic = {cov.c * inv_det, -cov.b * inv_det, cov.a * inv_det};
   const float rz = 1.0f / p.z;
-  g.mean2d = {cam.fx * p.x * rz + cam.cx, cam.fy * p.y * rz + cam.cy};
+  const Vec2 mean2d{cam.fx * p.x * rz + cam.cx, cam.fy * p.y * rz + cam.cy};
   const float mid = 0.5f * (cov.a + cov.c);
-  const float lambda_max = mid + sqrtf(fmaxf(mid * mid - det, 0.0f));
+  const float spread = mid * mid - det;
+  const float lambda_max = mid + sqrtf(spread > 0.0f ? spread : 0.0f);
   const float r = ceilf(kSigmaExtent * sqrtf(lambda_max));
-  // Off-image footprints (and non-finite ones) are culled here.
-  if (!(g.mean2d.x + r >= 0.0f && g.mean2d.x - r <= cam.width - 1 && g.mean2d.y + r >= 0.0f &&
-        g.mean2d.y - r <= cam.height - 1))
-    return g;
-  g.radius = static_cast<int>(fminf(r, 1e6f));
+  // & rather than &&: no short-circuit branches.
+  const bool keep = (p.z >= cam.near_plane) & (p.z <= cam.far_plane) & (det > 0.0f) &
+                    (mean2d.x + r >= 0.0f) & (mean2d.x - r <= cam.width - 1) &
+                    (mean2d.y + r >= 0.0f) & (mean2d.y - r <= cam.height - 1);
+  ProjectedGaussian g;
+  g.depth = p.z;
+  g.radius = keep ? static_cast<int>(r < 1e6f ? r : 1e6f) : 0;
+  g.mean2d = {keep ? mean2d.x : 0.0f, keep ? mean2d.y : 0.0f};
+  g.conic = {keep ? cov.c * inv_det : 0.0f, keep ? -cov.b * inv_det : 0.0f,
+             keep ? cov.a * inv_det : 0.0f};
   return g;
 }
 
@@ -188,14 +186,12 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   Mat23 dT;
   for (int r = 0; r < 2; ++r)
     for (int c = 0; c < 3; ++c) dT.m[r][c] = 2.0f * (dcov[r][0] * TS[0][c] + dcov[r][1] * TS[1][c]);
+  float dcov_T[2][3];  // dcov T
+  for (int i = 0; i < 2; ++i)
+    for (int c = 0; c < 3; ++c) dcov_T[i][c] = dcov[i][0] * T.m[0][c] + dcov[i][1] * T.m[1][c];
   Sym3 dS;
   for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) {
-      float acc = 0.0f;
-      for (int i = 0; i < 2; ++i)
-        for (int j = 0; j < 2; ++j) acc += T.m[i][r] * dcov[i][j] * T.m[j][c];
-      dS.m[r][c] = acc;
-    }
+    for (int c = 0; c < 3; ++c) dS.m[r][c] = T.m[0][r] * dcov_T[0][c] + T.m[1][r] * dcov_T[1][c];
 
   // T = J R:  dL/dJ = dT R^T,  dL/dR = J^T dT.
   float dJ[2][3];
@@ -210,8 +206,8 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   // J(p) -> dL/dp; only J00, J02, J11, J12 depend on p. The clamp cuts the
   // x (y) dependence of J02 (J12) outside the widened frustum.
   const float ratio_x = p.x * rz, ratio_y = p.y * rz;
-  const bool x_free = ratio_x >= cam.ratio_x_min() && ratio_x <= cam.ratio_x_max();
-  const bool y_free = ratio_y >= cam.ratio_y_min() && ratio_y <= cam.ratio_y_max();
+  const bool x_free = (ratio_x >= cam.ratio_x_min()) & (ratio_x <= cam.ratio_x_max());
+  const bool y_free = (ratio_y >= cam.ratio_y_min()) & (ratio_y <= cam.ratio_y_max());
   const float rx = clampf(ratio_x, cam.ratio_x_min(), cam.ratio_x_max());
   const float ry = clampf(ratio_y, cam.ratio_y_min(), cam.ratio_y_max());
   Vec3 dp{0.0f, 0.0f, 0.0f};
@@ -220,14 +216,11 @@ GS3LAM_HD ProjectionInputGradient project_gaussian_backward(const Camera& cam, c
   // J02 = -fx rx / z, rx = x / z when free.
   dp.z += cam.fx * rx * rz2 * dJ[0][2];
   dp.z += cam.fy * ry * rz2 * dJ[1][2];
-  if (x_free) {
-    dp.x += -cam.fx * rz2 * dJ[0][2];
-    dp.z += cam.fx * p.x * rz2 * rz * dJ[0][2];
-  }
-  if (y_free) {
-    dp.y += -cam.fy * rz2 * dJ[1][2];
-    dp.z += cam.fy * p.y * rz2 * rz * dJ[1][2];
-  }
+  // Selects, not branches (the CPU loop over Gaussians vectorises).
+  dp.x += x_free ? -cam.fx * rz2 * dJ[0][2] : 0.0f;
+  dp.z += x_free ? cam.fx * p.x * rz2 * rz * dJ[0][2] : 0.0f;
+  dp.y += y_free ? -cam.fy * rz2 * dJ[1][2] : 0.0f;
+  dp.z += y_free ? cam.fy * p.y * rz2 * rz * dJ[1][2] : 0.0f;
   // (u, v) = (fx x/z + cx, fy y/z + cy) and the blended depth z.
   dp.x += cam.fx * rz * up.mean2d.x;
   dp.y += cam.fy * rz * up.mean2d.y;

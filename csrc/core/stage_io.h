@@ -95,12 +95,14 @@ struct BlendInputGradients {
   bool geometry_only;
 };
 
-// Projects Gaussian i and stores its outputs.
-GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
-                           int64_t i) {
-  const int scale_dim = g.isotropic ? 1 : 3;
-  const ProjectedGaussian p = project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i,
-                                               g.scales + scale_dim * i, g.isotropic);
+// Projects Gaussian i and stores its outputs but the tile count; kIsotropic
+// must equal g.isotropic (a constant, so the CPU loop has no branch).
+template <bool kIsotropic>
+GS3LAM_HD void project_store(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
+                             int64_t i) {
+  const int scale_dim = kIsotropic ? 1 : 3;
+  const ProjectedGaussian p =
+      project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, kIsotropic);
   out.means2d[2 * i] = p.mean2d.x;
   out.means2d[2 * i + 1] = p.mean2d.y;
   out.conics[3 * i] = p.conic.a;
@@ -108,42 +110,65 @@ GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const Pro
   out.conics[3 * i + 2] = p.conic.c;
   out.depths[i] = p.depth;
   out.radii[i] = p.radius;
+}
+
+// The number of tiles Gaussian i's footprint touches, from project_store's outputs.
+GS3LAM_HD void count_tiles(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
+                           int64_t i) {
+  const Vec2 mean2d{out.means2d[2 * i], out.means2d[2 * i + 1]};
+  const Sym2 conic{out.conics[3 * i], out.conics[3 * i + 1], out.conics[3 * i + 2]};
   out.tiles_touched[i] =
-      footprint_tile_count(cam, footprint(cam, p.mean2d, p.conic, g.opacities[i], p.radius));
+      footprint_tile_count(cam, footprint(cam, mean2d, conic, g.opacities[i], out.radii[i]));
+}
+
+// Projects Gaussian i and stores its outputs.
+GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
+                           int64_t i) {
+  if (g.isotropic)
+    project_store<true>(g, cam, out, i);
+  else
+    project_store<false>(g, cam, out, i);
+  count_tiles(g, cam, out, i);
 }
 
 // Stores the input gradients of Gaussian i (zeros when it was culled) and adds
-// its share of the camera-pose gradient, row-major [3, 4], to pose.
-template <typename Acc>
-GS3LAM_HD void project_backward_one(const GaussianInputs& g, const Camera& cam,
-                                    const int32_t* radii, const ProjectGradients& up,
-                                    const ProjectInputGradients& out, int64_t i, Acc* pose) {
-  const int scale_dim = g.isotropic ? 1 : 3;
-  float* d_mean = out.means + 3 * i;
-  float* d_quat = out.quats + 4 * i;
-  float* d_scale = out.scales + scale_dim * i;
-  if (radii[i] <= 0) {
-    for (int k = 0; k < 3; ++k) d_mean[k] = 0.0f;
-    for (int k = 0; k < 4; ++k) d_quat[k] = 0.0f;
-    for (int k = 0; k < scale_dim; ++k) d_scale[k] = 0.0f;
-    return;
-  }
+// its share of the camera-pose gradient, row-major [3, 4], to pose. kIsotropic
+// must equal g.isotropic; pose: anything indexable by 0..11 (a pointer, or
+// the CPU's strided rows). A culled Gaussian's gradient is computed too and then
+// discarded: no branch, so the CPU loop vectorises.
+template <bool kIsotropic, typename Pose>
+GS3LAM_HD void project_backward_store(const GaussianInputs& g, const Camera& cam,
+                                      const int32_t* radii, const ProjectGradients& up,
+                                      const ProjectInputGradients& out, int64_t i, Pose pose) {
+  const int scale_dim = kIsotropic ? 1 : 3;
   ProjectedGradient pg;
   pg.mean2d = {up.means2d[2 * i], up.means2d[2 * i + 1]};
   pg.conic = {up.conics[3 * i], up.conics[3 * i + 1], up.conics[3 * i + 2]};
   pg.depth = up.depths[i];
   const ProjectionInputGradient r = project_gaussian_backward(
-      cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, g.isotropic, pg);
-  d_mean[0] = r.mean.x;
-  d_mean[1] = r.mean.y;
-  d_mean[2] = r.mean.z;
-  for (int k = 0; k < 4; ++k) d_quat[k] = r.quat[k];
-  for (int k = 0; k < scale_dim; ++k) d_scale[k] = r.scale[k];
+      cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, kIsotropic, pg);
+  const bool kept = radii[i] > 0;
+  float* d_mean = out.means + 3 * i;
+  d_mean[0] = kept ? r.mean.x : 0.0f;
+  d_mean[1] = kept ? r.mean.y : 0.0f;
+  d_mean[2] = kept ? r.mean.z : 0.0f;
+  for (int k = 0; k < 4; ++k) out.quats[4 * i + k] = kept ? r.quat[k] : 0.0f;
+  for (int k = 0; k < scale_dim; ++k) out.scales[scale_dim * i + k] = kept ? r.scale[k] : 0.0f;
   const float t[3] = {r.viewmat_t.x, r.viewmat_t.y, r.viewmat_t.z};
   for (int row = 0; row < 3; ++row) {
-    for (int col = 0; col < 3; ++col) pose[row * 4 + col] += r.viewmat_R.m[row][col];
-    pose[row * 4 + 3] += t[row];
+    for (int col = 0; col < 3; ++col) pose[row * 4 + col] += kept ? r.viewmat_R.m[row][col] : 0.0f;
+    pose[row * 4 + 3] += kept ? t[row] : 0.0f;
   }
+}
+
+template <typename Acc>
+GS3LAM_HD void project_backward_one(const GaussianInputs& g, const Camera& cam,
+                                    const int32_t* radii, const ProjectGradients& up,
+                                    const ProjectInputGradients& out, int64_t i, Acc* pose) {
+  if (g.isotropic)
+    project_backward_store<true>(g, cam, radii, up, out, i, pose);
+  else
+    project_backward_store<false>(g, cam, radii, up, out, i, pose);
 }
 
 }  // namespace gs3lam

@@ -22,9 +22,9 @@ struct ForwardScratch {
 // visit only active, contributing pixels.
 // kChannels: the channel count when fixed at compile time (with_channel_count).
 template <int kChannels>
-GS3LAM_TILE_KERNEL void blend_tile(const Camera& cam, const BlendInputs& in,
-                                   const PackedGaussians& packed, const BlendOutputs& out,
-                                   int64_t tile, ForwardScratch& s) {
+GS3LAM_CLONED void blend_tile(const Camera& cam, const BlendInputs& in,
+                              const PackedGaussians& packed, const BlendOutputs& out, int64_t tile,
+                              ForwardScratch& s) {
   const int n_ch = kChannels > 0 ? kChannels : blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);

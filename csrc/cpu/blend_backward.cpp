@@ -124,12 +124,11 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
 // division (T_before = T_after / (1 - alpha)).
 // kChannels: the channel count when fixed at compile time (with_channel_count).
 template <int kChannels>
-GS3LAM_TILE_KERNEL void blend_tile_backward(const Camera& cam, const BlendInputs& in,
-                                            const PackedGaussians& packed,
-                                            const float* transmittance, const int32_t* n_contrib,
-                                            const BlendGradients& up, bool geometry_only,
-                                            int64_t tile, int stride, float* grads,
-                                            BackwardScratch& s) {
+GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
+                                       const PackedGaussians& packed, const float* transmittance,
+                                       const int32_t* n_contrib, const BlendGradients& up,
+                                       bool geometry_only, int64_t tile, int stride, float* grads,
+                                       BackwardScratch& s) {
   const int n_ch = kChannels > 0 ? kChannels : blend_channels(in);
   const int C = in.n_features;
   const TileBox b = tile_box(cam, tile);

@@ -15,34 +15,12 @@
 #include "../core/bin.h"
 #include "../core/blend.h"
 #include "../core/camera.h"
+#include "clones.h"
 #include "stages.h"
 
 namespace gs3lam::cpu {
 
 constexpr int kTilePixels = kTileSize * kTileSize;
-
-// Per-tile kernels are compiled twice on x86-64 Linux with GCC, for x86-64-v3
-// machines (AVX2 and FMA; AVX2 alone before GCC 12) and for the baseline; the
-// loader picks one at start-up, so a portable wheel still runs at AVX2 speed.
-// The clones differ in the last bits: only the v3 one fuses multiply-adds. (An
-// AVX-512 clone, one vector per tile row, was no faster.)
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#if __GNUC__ >= 12  // dispatch on the x86-64 ISA levels
-#define GS3LAM_TILE_KERNEL __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define GS3LAM_TILE_KERNEL __attribute__((target_clones("avx2", "default")))
-#endif
-#else
-#define GS3LAM_TILE_KERNEL
-#endif
-
-// Helpers of the tile kernels: inlined into each clone, so they are compiled
-// for its instruction set (a call would run the baseline code).
-#if defined(__GNUC__) || defined(__clang__)
-#define GS3LAM_INLINE inline __attribute__((always_inline))
-#else
-#define GS3LAM_INLINE inline
-#endif
 
 // Tile lists visit Gaussians in depth order: fetch the record of the Gaussian
 // this many entries ahead.
