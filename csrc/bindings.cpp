@@ -72,12 +72,13 @@ PYBIND11_MODULE(_C, m) {
       "project_forward_cpu",
       [](int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic, Ptr opacities, Ptr viewmat,
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
-         Ptr depths, Ptr radii, Ptr tiles_touched, int num_threads) {
+         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr tile_sets, int num_threads) {
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
             isotropic, as<const float>(opacities)};
-        const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
-                                         as<int32_t>(radii), as<int64_t>(tiles_touched)};
+        const gs3lam::ProjectOutputs out{
+            as<float>(means2d), as<float>(conics),          as<float>(depths),
+            as<int32_t>(radii), as<int64_t>(tiles_touched), as<gs3lam::TileSet>(tile_sets)};
         gs3lam::cpu::project_forward(
             g, host_camera(viewmat, K, width, height, near_plane, far_plane), out, num_threads);
       },
@@ -86,12 +87,13 @@ PYBIND11_MODULE(_C, m) {
   m.def(
       "bin_gaussians_cpu",
       [](int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths, Ptr radii,
-         Ptr tiles_touched, int width, int height, int64_t n_isect, Ptr sorted_ids, Ptr tile_starts,
-         int num_threads) {
+         Ptr tiles_touched, Ptr tile_sets, int width, int height, int64_t n_isect, Ptr sorted_ids,
+         Ptr tile_starts, int num_threads) {
         const gs3lam::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
         gs3lam::cpu::bin_gaussians(n, as<const float>(means2d), as<const float>(conics),
                                    as<const float>(opacities), as<const float>(depths),
                                    as<const int32_t>(radii), as<const int64_t>(tiles_touched),
+                                   as<const gs3lam::TileSet>(tile_sets),
                                    image_only_camera(width, height), n_isect, out, num_threads);
       },
       nogil);

@@ -123,6 +123,34 @@ GS3LAM_HD int64_t footprint_tile_count(const Camera& cam, const Footprint& f) {
   return count;
 }
 
+// The tiles for_each_tile visits, kept by the CPU projection so that binning
+// need not walk the footprint again: bit (ty - y0) * width + (tx - x0) of the
+// tile rect from first_tile = y0 * tiles_x + x0 on. width is 0 when the rect
+// has more than 64 tiles (binning then walks it).
+struct TileSet {
+  uint64_t mask;
+  int32_t first_tile;
+  int32_t width;
+};
+
+constexpr int kTileSetBits = 64;
+
+// The tile count, and the set of those tiles when it fits.
+GS3LAM_HD int64_t footprint_tile_set(const Camera& cam, const Footprint& f, TileSet& set) {
+  const int w = f.rect.x1 - f.rect.x0 + 1, h = f.rect.y1 - f.rect.y0 + 1;
+  const int tiles_x = cam.tiles_x();
+  set = {0u, f.rect.y0 * tiles_x + f.rect.x0, 0};
+  if (w <= 0 || h <= 0 || w * h > kTileSetBits) return footprint_tile_count(cam, f);
+  set.width = w;
+  int64_t count = 0;
+  for_each_tile(cam, f, [&](int tile) {
+    const int dy = (tile - set.first_tile) / tiles_x, dx = tile - set.first_tile - dy * tiles_x;
+    set.mask |= uint64_t{1} << (dy * w + dx);
+    ++count;
+  });
+  return count;
+}
+
 // Positive floats order like their bit patterns; depths are >= near > 0.
 GS3LAM_HD uint32_t depth_key_bits(float depth) {
   union {

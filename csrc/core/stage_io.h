@@ -25,11 +25,12 @@ struct GaussianInputs {
 };
 
 struct ProjectOutputs {
-  float* means2d;          // [N, 2] pixels
-  float* conics;           // [N, 3] inverse 2D covariance (a, b, c)
-  float* depths;           // [N] camera z
-  int32_t* radii;          // [N] pixels, 0 = culled
-  int64_t* tiles_touched;  // [N]
+  float* means2d;                // [N, 2] pixels
+  float* conics;                 // [N, 3] inverse 2D covariance (a, b, c)
+  float* depths;                 // [N] camera z
+  int32_t* radii;                // [N] pixels, 0 = culled
+  int64_t* tiles_touched;        // [N]
+  TileSet* tile_sets = nullptr;  // [N] or null (CPU): those tiles, for binning
 };
 
 // Per-Gaussian gradients reaching the projection from the blending backward.
@@ -117,8 +118,9 @@ GS3LAM_HD void count_tiles(const GaussianInputs& g, const Camera& cam, const Pro
                            int64_t i) {
   const Vec2 mean2d{out.means2d[2 * i], out.means2d[2 * i + 1]};
   const Sym2 conic{out.conics[3 * i], out.conics[3 * i + 1], out.conics[3 * i + 2]};
-  out.tiles_touched[i] =
-      footprint_tile_count(cam, footprint(cam, mean2d, conic, g.opacities[i], out.radii[i]));
+  const Footprint f = footprint(cam, mean2d, conic, g.opacities[i], out.radii[i]);
+  out.tiles_touched[i] = out.tile_sets != nullptr ? footprint_tile_set(cam, f, out.tile_sets[i])
+                                                  : footprint_tile_count(cam, f);
 }
 
 // Projects Gaussian i and stores its outputs.

@@ -43,6 +43,21 @@ void sort_by_depth(int32_t* ids, int64_t count, const float* depths, DepthSortSc
   if (src_ids != ids) std::copy(src_ids, src_ids + count, ids);
 }
 
+// Calls fn(tile id) for each tile of a set with width > 0, row by row.
+template <typename Fn>
+void for_each_tile_in(const Camera& cam, const TileSet& set, Fn&& fn) {
+  const int tiles_x = cam.tiles_x();
+  for (uint64_t m = set.mask; m != 0u; m &= m - 1u) {
+#if defined(__GNUC__) || defined(__clang__)
+    const int bit = __builtin_ctzll(m);
+#else
+    int bit = 0;
+    while (!((m >> bit) & 1u)) ++bit;
+#endif
+    fn(set.first_tile + (bit / set.width) * tiles_x + bit % set.width);
+  }
+}
+
 }  // namespace
 
 // Gaussians are binned in index order (their inputs are read sequentially;
@@ -52,7 +67,8 @@ void sort_by_depth(int32_t* ids, int64_t count, const float* depths, DepthSortSc
 // the result does not depend on timing.
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
-                   const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads) {
+                   const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
+                   const TileBins& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   // Gaussian i owns entries [first[i], first[i + 1]) of `tiles`.
   std::vector<int64_t> first(static_cast<size_t>(n) + 1, 0);
@@ -70,14 +86,18 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
       // The projection counted these very tiles; never write past them.
       int32_t* t = tiles.data() + first[i];
       int32_t* const stop = tiles.data() + first[i + 1];
-      const Sym2 conic{conics[3 * i], conics[3 * i + 1], conics[3 * i + 2]};
-      const Footprint f =
-          footprint(cam, Vec2{means2d[2 * i], means2d[2 * i + 1]}, conic, opacities[i], radii[i]);
-      for_each_tile(cam, f, [&](int tile) {
+      const auto list = [&](int tile) {
         if (t == stop) return;
         *t++ = tile;
         ++mine[tile];
-      });
+      };
+      if (tile_sets != nullptr && tile_sets[i].width > 0) {
+        for_each_tile_in(cam, tile_sets[i], list);
+      } else {
+        const Sym2 conic{conics[3 * i], conics[3 * i + 1], conics[3 * i + 2]};
+        const Vec2 mean2d{means2d[2 * i], means2d[2 * i + 1]};
+        for_each_tile(cam, footprint(cam, mean2d, conic, opacities[i], radii[i]), list);
+      }
       consistent = consistent && t == stop;
     }
   }

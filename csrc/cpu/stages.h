@@ -19,10 +19,12 @@ void project_backward(const GaussianInputs& g, const Camera& cam, const int32_t*
 // A counting sort of the visible Gaussians by tile, then each tile's list sorted
 // front to back (equal depths by index).
 // Each Gaussian is listed in the tiles its footprint touches (core/bin.h).
-// tiles_touched: the projection's count per Gaussian (the same footprint).
+// tiles_touched: the projection's count per Gaussian (the same footprint);
+// tile_sets: the projection's tile sets, or null (each footprint is walked again).
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
-                   const Camera& cam, int64_t n_isect, const TileBins& out, int num_threads);
+                   const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
+                   const TileBins& out, int num_threads);
 
 // Floats of the packed-record buffer the blend passes share (tile_walk.h).
 int64_t blend_record_floats(int64_t n, int n_features);

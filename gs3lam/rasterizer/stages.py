@@ -37,6 +37,9 @@ class Projection:
     # CUDA only: [1] int32 of INPUT_STATUS_ERRORS bits, written by the projection
     # kernel and read with the intersection count.
     input_status: torch.Tensor | None = None
+    # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
+    # binning need not walk the footprints again.
+    tile_sets: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,7 @@ def project(
         tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
         opacities=opacities,
         input_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
+        tile_sets=None if means.is_cuda else torch.empty(n, 2, dtype=torch.int64),
     )
     if means.is_cuda:
         colors, features, background = checked if checked is not None else (None, None, None)
@@ -107,8 +111,7 @@ def project(
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
         _ptr(out.tiles_touched),
     )  # fmt: skip
-    if means.is_cuda:
-        args = (*args, _ptr(out.input_status))
+    args = (*args, _ptr(out.input_status) if means.is_cuda else _ptr(out.tile_sets))
     _launch("project_forward", means, *args)
     return out
 
@@ -129,8 +132,8 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
     )
     native().bin_gaussians_cpu(
         proj.means2d.shape[0], _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), _ptr(proj.tiles_touched), cam.width, cam.height,
-        n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
+        _ptr(proj.depths), _ptr(proj.radii), _ptr(proj.tiles_touched), _ptr(proj.tile_sets),
+        cam.width, cam.height, n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
     )  # fmt: skip
     return bins
 

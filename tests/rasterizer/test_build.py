@@ -77,7 +77,7 @@ def test_imports_and_runs_without_torch():
             1, ptr([0.2, -0.1, 2.0]), ptr([1.0, 0, 0, 0]), ptr([0.05]), True, ptr([0.8]),
             ptr(vm), ptr(K), 64, 48, 0.01, 1e10,
             outs["means2d"][1], outs["conics"][1], outs["depths"][1], outs["radii"][1],
-            outs["tiles"][1], 1)
+            outs["tiles"][1], 0, 1)  # no tile-set buffer; one thread
         maps = open("/proc/self/maps").read() if sys.platform.startswith("linux") else ""
         print(json.dumps({
             "torch_imported": any(m == "torch" or m.startswith("torch.") for m in sys.modules),
