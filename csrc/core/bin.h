@@ -132,6 +132,8 @@ struct TileSet {
   int32_t first_tile;
   int32_t width;
 };
+// gs3lam/rasterizer/stages.py allocates them as int64 [N, 2].
+static_assert(sizeof(TileSet) == 16, "TileSet must be 16 bytes");
 
 constexpr int kTileSetBits = 64;
 

@@ -8,6 +8,7 @@ never drops a pixel the blend would use, and that it is tighter than the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -108,3 +109,33 @@ def test_faint_elongated_scene_renders_like_the_reference():
         err = float((getattr(out_n, k).double() - getattr(out_r, k)).abs().max())
         assert err <= 1e-5, (k, err)
     assert float(out_r.alpha.max()) > 0.3  # not an empty image
+
+
+def test_binning_from_the_projections_tile_sets_equals_walking_the_footprints():
+    """The CPU projection hands binning each footprint's tiles (a 64-bit set over its tile
+    rectangle; larger rectangles are walked again): both ways give the same lists."""
+    g = torch.Generator().manual_seed(5)
+    n, w, h, f = 400, 320, 240, 250.0
+    z = 1.0 + 3.0 * torch.rand(n, generator=g, dtype=torch.float64)
+    u, v = (
+        w * torch.rand(n, generator=g, dtype=torch.float64),
+        h * torch.rand(n, generator=g, dtype=torch.float64),
+    )
+    p = torch.stack([(u - (w - 1) / 2) * z / f, (v - (h - 1) / 2) * z / f, z], dim=-1)
+    # From a pixel or two to a third of the image across.
+    scales = torch.exp(
+        math.log(0.004) + math.log(100.0) * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    )
+    scene = scene_from_camera_space(p, scales, torch.full((n,), 0.9, dtype=torch.float64), seed=5,
+                                    width=w, height=h, focal=f)  # fmt: skip
+    cam = stages.Camera(scene.viewmat, scene.K, w, h, scene.near, scene.far)
+    proj = stages.project(scene.means, scene.quats, scene.scales, scene.opacities, cam)
+    width = proj.tile_sets[:, 1] >> 32  # TileSet {mask, first_tile, width}, little-endian
+    listed = proj.tiles_touched > 0
+    assert bool((listed & (width > 0)).any()), "no Gaussian took the tile-set path"
+    assert bool((listed & (width == 0)).any()), "no footprint rectangle exceeded 64 tiles"
+    walked = stages.bin_gaussians(dataclasses.replace(proj, tile_sets=None), cam)
+    from_sets = stages.bin_gaussians(proj, cam)
+    assert walked.sorted_ids.numel() == int(proj.tiles_touched.sum())
+    assert torch.equal(from_sets.tile_starts, walked.tile_starts)
+    assert torch.equal(from_sets.sorted_ids, walked.sorted_ids)
