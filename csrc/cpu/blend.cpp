@@ -13,13 +13,12 @@ struct ForwardScratch {
   float T[kTilePixels];
   int32_t last[kTilePixels];
   uint32_t row_active[kTileSize];  // bit lx: pixel still taking Gaussians
-  float alpha_row[kTileSize], gauss_row[kTileSize];
+  GaussianRows rows;               // the current Gaussian's alphas
 };
 
 // One tile, Gaussians outer and pixels inner: each Gaussian's data is read once
-// per tile. Per row, alphas are computed for the row's 16 pixels at once, or 8
-// when the pixels still to do lie in one half (vectorised), and bit masks then
-// visit only active, contributing pixels.
+// per tile. Its alphas are computed row by row, vectorised (evaluate_rows), and
+// bit masks then visit only active, contributing pixels.
 // kChannels: the channel count when fixed at compile time (with_channel_count).
 template <int kChannels>
 GS3LAM_CLONED void blend_tile(const Camera& cam, const BlendInputs& in,
@@ -40,20 +39,17 @@ GS3LAM_CLONED void blend_tile(const Camera& cam, const BlendInputs& in,
     if (k + kPrefetchDistance < end) packed.prefetch(in.sorted_ids[k + kPrefetchDistance]);
     const int32_t g = in.sorted_ids[k];
     const TileGaussian tg = load_tile_gaussian(packed, b, g);
-    const float u = tg.u, v = tg.v, opacity = tg.opacity;
-    const Sym2 conic = tg.conic;
-    const LocalRange& l = tg.range;
-    const uint32_t span = tg.span;
-    for (int ly = l.ly0; ly < l.ly1; ++ly) {
-      uint32_t todo = s.row_active[ly] & span;
+    evaluate_rows(b, tg, s.row_active, s.rows);
+    for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
+      uint32_t todo = s.row_active[ly] & tg.span;
       if (!todo) continue;
-      const float dy = static_cast<float>(b.y0 + ly) - v;
-      todo &= row_alphas(b, todo, u, dy, conic, opacity, s.alpha_row, s.gauss_row);
+      todo &= s.rows.bits[ly];
+      const float* alpha_row = s.rows.alpha[ly];
       while (todo) {
         const int lx = lowest_bit(todo);
         todo &= todo - 1u;
         const int p = ly * kTileSize + lx;
-        const float alpha = s.alpha_row[lx];
+        const float alpha = alpha_row[lx];
         const float next_T = s.T[p] * (1.0f - alpha);
         if (next_T < kTransmittanceMin) {
           s.row_active[ly] &= ~(1u << lx);

@@ -28,8 +28,7 @@ struct BackwardScratch {
   int32_t last[kTilePixels];
   int order[kTilePixels];          // tile pixels by decreasing n_contrib
   uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
-  // Zeroed once, so lanes that row_alphas skips (half rows) hold finite values.
-  float alpha_row[kTileSize] = {}, gauss_row[kTileSize] = {};
+  GaussianRows rows;               // the current Gaussian's alphas
   // The current Gaussian's gradient, per lane of a tile row (summed when it is done).
   std::vector<float> d_vals;  // [n_ch, 16]
   float d_mean_x[kTileSize], d_mean_y[kTileSize], d_conic_a[kTileSize], d_conic_b[kTileSize],
@@ -61,8 +60,8 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
   const float* T_final = s.T_final + row;
   const float* alpha_minus_bg = s.alpha_minus_bg + row;
   const float* g_row = up_ch + row;
-  const float* alpha_row = s.alpha_row + lx0;
-  const float* gauss_row = s.gauss_row + lx0;
+  const float* alpha_row = s.rows.alpha[ly] + lx0;
+  const float* gauss_row = s.rows.gauss[ly] + lx0;
   float lane[kLanes], weight[kLanes], vals_dot_g[kLanes];
   // Lane flags as 0/1 floats: bools would keep GCC from vectorising.
 #pragma omp simd
@@ -178,12 +177,13 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
     }
     const int32_t gid = in.sorted_ids[begin + k];
     const TileGaussian tg = load_tile_gaussian(packed, b, gid);
+    evaluate_rows(b, tg, s.row_active, s.rows);
     bool touched = false;
     for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
       uint32_t on = s.row_active[ly] & tg.span;
       if (!on) continue;
       const float dy = static_cast<float>(b.y0 + ly) - tg.v;
-      on &= row_alphas(b, on, tg.u, dy, tg.conic, tg.opacity, s.alpha_row, s.gauss_row);
+      on &= s.rows.bits[ly];
       if (!on) continue;
       if (!touched) {
         std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
@@ -192,7 +192,7 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
               s.d_opacity[lx] = 0.0f;
         touched = true;
       }
-      // Half a row when its pixels all lie in one half (as row_alphas evaluated them).
+      // Half a row when its pixels all lie in one half.
       if ((on & ~kLowHalfRow) == 0u)
         backward_row<kChannels, kHalfRow>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
       else if ((on & kLowHalfRow) == 0u)

@@ -113,24 +113,6 @@ GS3LAM_INLINE uint32_t row_alphas_from(const TileBox& b, int lx0, float u, float
   return positive_mask<kLanes>(alpha + lx0) << lx0;
 }
 
-// Half tile rows: lanes [0, 8) are the bits of kLowHalfRow, lanes [8, 16) the others.
-// (The half's offset stays a compile-time constant at each call: a run-time
-// offset made both passes 4-7 % slower.)
-constexpr int kHalfRow = kTileSize / 2;
-constexpr uint32_t kLowHalfRow = (1u << kHalfRow) - 1u;
-
-// row_alphas_from over the pixels of `wanted` (tile column bits): half a row
-// when they all lie in one half (most rows of small Gaussians), else all 16.
-// Entries of alpha and gauss outside the evaluated lanes are left as they were.
-GS3LAM_INLINE uint32_t row_alphas(const TileBox& b, uint32_t wanted, float u, float dy, Sym2 conic,
-                                  float opacity, float* alpha, float* gauss) {
-  if ((wanted & ~kLowHalfRow) == 0u)
-    return row_alphas_from<kHalfRow>(b, 0, u, dy, conic, opacity, alpha, gauss);
-  if ((wanted & kLowHalfRow) == 0u)
-    return row_alphas_from<kHalfRow>(b, kHalfRow, u, dy, conic, opacity, alpha, gauss);
-  return row_alphas_from<kTileSize>(b, 0, u, dy, conic, opacity, alpha, gauss);
-}
-
 inline int lowest_bit(uint32_t m) {
 #if defined(__GNUC__) || defined(__clang__)
   return __builtin_ctz(m);
@@ -272,6 +254,47 @@ inline TileGaussian load_tile_gaussian(const PackedGaussians& packed, const Tile
   t.span = column_mask(t.range);
   t.vals = r + PackedGaussians::kChannels;
   return t;
+}
+
+// Half tile rows: lanes [0, 8) are the bits of kLowHalfRow, lanes [8, 16) the others.
+// (The half's offset stays a compile-time constant at each call: a run-time
+// offset made both passes 4-7 % slower.)
+constexpr int kHalfRow = kTileSize / 2;
+constexpr uint32_t kLowHalfRow = (1u << kHalfRow) - 1u;
+
+// One Gaussian's alphas and exp(power) on the tile rows it reaches, and per
+// row the bits of the pixels with alpha > 0 (valid on the rows evaluated).
+struct GaussianRows {
+  float alpha[kTileSize][kTileSize] = {};  // zeroed once: unevaluated lanes stay finite
+  float gauss[kTileSize][kTileSize] = {};
+  uint32_t bits[kTileSize] = {};
+};
+
+template <int kLanes>
+GS3LAM_INLINE void evaluate_rows_from(const TileBox& b, int lx0, const TileGaussian& tg,
+                                      const uint32_t* row_active, GaussianRows& r) {
+  for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
+    if (!(row_active[ly] & tg.span)) continue;
+    const float dy = static_cast<float>(b.y0 + ly) - tg.v;
+    r.bits[ly] =
+        row_alphas_from<kLanes>(b, lx0, tg.u, dy, tg.conic, tg.opacity, r.alpha[ly], r.gauss[ly]);
+  }
+}
+
+// Evaluates tg on the rows of its range where row_active has pixels of its
+// span, over the span's half row when it lies in one half, else all 16
+// columns. All rows are evaluated before any is blended: their exponentials
+// then overlap, instead of each waiting behind the data-dependent branches
+// that blend the row before it (blending ran about 20 % faster, its backward
+// about 10 %).
+GS3LAM_INLINE void evaluate_rows(const TileBox& b, const TileGaussian& tg,
+                                 const uint32_t* row_active, GaussianRows& r) {
+  if ((tg.span & ~kLowHalfRow) == 0u)
+    evaluate_rows_from<kHalfRow>(b, 0, tg, row_active, r);
+  else if ((tg.span & kLowHalfRow) == 0u)
+    evaluate_rows_from<kHalfRow>(b, kHalfRow, tg, row_active, r);
+  else
+    evaluate_rows_from<kTileSize>(b, 0, tg, row_active, r);
 }
 
 }  // namespace gs3lam::cpu
