@@ -37,7 +37,7 @@ constexpr float kOpacityWholeEllipse = 0.353f;
 GS3LAM_HD float footprint_limit(float opacity) {
   const float sigma_limit = -2.0f * kMaxPowerCut;
   if (!(opacity < kOpacityWholeEllipse)) return sigma_limit;  // most Gaussians: no log
-  return fminf(sigma_limit, 2.0f * (logf(opacity / kAlphaMin) + 1e-3f));
+  return min_of(2.0f * (logf(opacity / kAlphaMin) + 1e-3f), sigma_limit);
 }
 
 // Per-axis half extent of the ellipse q <= limit (sqrt(limit * cov_xx) with
@@ -55,10 +55,10 @@ GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float 
   const float r = static_cast<float>(radius);
   const float hx = footprint_half_extent(f.limit, conic.c * inv_det, r);
   const float hy = footprint_half_extent(f.limit, conic.a * inv_det, r);
-  f.px0 = fmaxf(ceilf(mean2d.x - hx), 0.0f);
-  f.px1 = fminf(floorf(mean2d.x + hx), static_cast<float>(cam.width - 1));
-  f.py0 = fmaxf(ceilf(mean2d.y - hy), 0.0f);
-  f.py1 = fminf(floorf(mean2d.y + hy), static_cast<float>(cam.height - 1));
+  f.px0 = max_of(ceilf(mean2d.x - hx), 0.0f);
+  f.px1 = min_of(floorf(mean2d.x + hx), static_cast<float>(cam.width - 1));
+  f.py0 = max_of(ceilf(mean2d.y - hy), 0.0f);
+  f.py1 = min_of(floorf(mean2d.y + hy), static_cast<float>(cam.height - 1));
   if (!(f.px0 <= f.px1 && f.py0 <= f.py1)) return f;
   f.rect = {static_cast<int>(f.px0) / kTileSize, static_cast<int>(f.py0) / kTileSize,
             static_cast<int>(f.px1) / kTileSize, static_cast<int>(f.py1) / kTileSize};
@@ -107,11 +107,11 @@ GS3LAM_HD void for_each_tile(const Camera& cam, Footprint f, Fn&& fn) {
   f.b_over_a = f.conic.b / f.conic.a;
   f.b_over_c = f.conic.b / f.conic.c;
   for (int ty = f.rect.y0; ty <= f.rect.y1; ++ty) {
-    const float y0 = fmaxf(static_cast<float>(ty * kTileSize), f.py0);
-    const float y1 = fminf(static_cast<float>(ty * kTileSize + kTileSize - 1), f.py1);
+    const float y0 = max_of(static_cast<float>(ty * kTileSize), f.py0);
+    const float y1 = min_of(static_cast<float>(ty * kTileSize + kTileSize - 1), f.py1);
     for (int tx = f.rect.x0; tx <= f.rect.x1; ++tx) {
-      const float x0 = fmaxf(static_cast<float>(tx * kTileSize), f.px0);
-      const float x1 = fminf(static_cast<float>(tx * kTileSize + kTileSize - 1), f.px1);
+      const float x0 = max_of(static_cast<float>(tx * kTileSize), f.px0);
+      const float x1 = min_of(static_cast<float>(tx * kTileSize + kTileSize - 1), f.px1);
       if (footprint_touches(f, x0, x1, y0, y1)) fn(ty * tiles_x + tx);
     }
   }

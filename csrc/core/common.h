@@ -88,6 +88,16 @@ GS3LAM_HD Mat3 zero_mat3() {
   return Z;
 }
 
+// fmaxf / fminf for a second argument that is never NaN (a NaN first argument
+// gives the second, as with fmaxf), as selects: x86 has no fmaxf instruction,
+// so GCC called libm for each one.
+GS3LAM_HD float max_of(float a, float b) {
+  return a > b ? a : b;
+}
+GS3LAM_HD float min_of(float a, float b) {
+  return a < b ? a : b;
+}
+
 GS3LAM_HD float clampf(float v, float lo, float hi) {
   return v < lo ? lo : (v > hi ? hi : v);
 }
