@@ -44,7 +44,7 @@ GS3LAM_HD float footprint_limit(float opacity) {
 // cov = conic^-1), never beyond the projection's radius.
 GS3LAM_HD float footprint_half_extent(float limit, float cov_axis, float radius) {
   const float h = sqrtf(limit * cov_axis) * 1.0001f + 1e-3f;
-  return h < radius ? h : radius;  // NaN (degenerate conic): the radius
+  return min_of(h, radius);  // NaN (degenerate conic): the radius
 }
 
 GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float opacity,

@@ -105,7 +105,7 @@ GS3LAM_HD ProjectedGaussian project_gaussian(const Camera& cam, const float* mea
   const Vec2 mean2d{cam.fx * p.x * rz + cam.cx, cam.fy * p.y * rz + cam.cy};
   const float mid = 0.5f * (cov.a + cov.c);
   const float spread = mid * mid - det;
-  const float lambda_max = mid + sqrtf(spread > 0.0f ? spread : 0.0f);
+  const float lambda_max = mid + sqrtf(max_of(spread, 0.0f));
   const float r = ceilf(kSigmaExtent * sqrtf(lambda_max));
   // & rather than &&: no short-circuit branches.
   const bool keep = (p.z >= cam.near_plane) & (p.z <= cam.far_plane) & (det > 0.0f) &
@@ -113,7 +113,7 @@ GS3LAM_HD ProjectedGaussian project_gaussian(const Camera& cam, const float* mea
                     (mean2d.y + r >= 0.0f) & (mean2d.y - r <= cam.height - 1);
   ProjectedGaussian g;
   g.depth = p.z;
-  g.radius = keep ? static_cast<int>(r < 1e6f ? r : 1e6f) : 0;
+  g.radius = keep ? static_cast<int>(min_of(r, 1e6f)) : 0;
   g.mean2d = {keep ? mean2d.x : 0.0f, keep ? mean2d.y : 0.0f};
   g.conic = {keep ? cov.c * inv_det : 0.0f, keep ? -cov.b * inv_det : 0.0f,
              keep ? cov.a * inv_det : 0.0f};
