@@ -1,6 +1,7 @@
 #include "../core/blend_backward.h"
 
 #include <algorithm>
+#include <cstring>
 #include <memory>
 #include <vector>
 
@@ -29,19 +30,66 @@ struct BackwardScratch {
   int order[kTilePixels];          // tile pixels by decreasing n_contrib
   uint32_t row_active[kTileSize];  // bit lx: pixel's list reaches the current entry
   GaussianRows rows;               // the current Gaussian's alphas
-  // The current Gaussian's gradient, per lane of a tile row (summed when it is done).
-  std::vector<float> d_vals;  // [n_ch, 16]
-  float d_mean_x[kTileSize], d_mean_y[kTileSize], d_conic_a[kTileSize], d_conic_b[kTileSize],
-      d_conic_c[kTileSize], d_opacity[kTileSize];
+  // The current Gaussian's gradient per lane of a tile row, one row of 16
+  // lanes per gradient slot (the slot layout above, padded to the slot
+  // stride): summed into its slot when the Gaussian is done.
+  float* d_lanes;
   double background[3];
 };
 
-inline float lane_sum(const float* v) {
-  float sum = 0.0f;
-#pragma omp simd reduction(+ : sum)
-  for (int lx = 0; lx < kTileSize; ++lx) sum += v[lx];
-  return sum;
+// out[j] += the sum of the kTileSize floats of row j of `lanes` (rows of
+// kTileSize floats), for j in [0, n_rows), n_rows a multiple of kLaneSumRows.
+// With GCC's vector types, eight rows are summed at once by a transposing
+// tree of pairwise sums that ends in one vector of the eight totals, in
+// place of a horizontal sum per row (those were a tenth of this pass).
+constexpr int kLaneSumRows = 8;
+#if defined(__GNUC__) && !defined(__clang__)
+// The helpers are always inlined, so no vector crosses a call: the ABI note
+// GCC gives for 32-byte vectors in the baseline clone does not apply (it is
+// issued when the clones are emitted at the end of the file, hence no pop).
+#pragma GCC diagnostic ignored "-Wpsabi"
+typedef float Float8 __attribute__((vector_size(32)));
+typedef int Int8 __attribute__((vector_size(32)));
+
+GS3LAM_INLINE Float8 load8(const float* p) {
+  Float8 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
 }
+
+// [a0+a1, a2+a3, b0+b1, b2+b3 | a4+a5, a6+a7, b4+b5, b6+b7]: within each half
+// of 4 lanes, as one AVX shuffle pair does it.
+GS3LAM_INLINE Float8 pair_sums(Float8 a, Float8 b) {
+  return __builtin_shuffle(a, b, Int8{0, 2, 8, 10, 4, 6, 12, 14}) +
+         __builtin_shuffle(a, b, Int8{1, 3, 9, 11, 5, 7, 13, 15});
+}
+
+GS3LAM_INLINE void add_lane_sums(const float* lanes, int n_rows, float* out) {
+  static_assert(kTileSize == 16, "two vectors of 8 per row");
+  for (int r = 0; r < n_rows; r += kLaneSumRows) {
+    Float8 v[kLaneSumRows];
+    for (int j = 0; j < kLaneSumRows; ++j) {
+      const float* row = lanes + (r + j) * kTileSize;
+      v[j] = load8(row) + load8(row + 8);
+    }
+    // Lanes 0-3 of q0 hold rows 0-3 summed over lanes 0-3 of v, lanes 4-7 over lanes 4-7.
+    const Float8 q0 = pair_sums(pair_sums(v[0], v[1]), pair_sums(v[2], v[3]));
+    const Float8 q1 = pair_sums(pair_sums(v[4], v[5]), pair_sums(v[6], v[7]));
+    const Float8 totals = __builtin_shuffle(q0, q1, Int8{0, 1, 2, 3, 8, 9, 10, 11}) +
+                          __builtin_shuffle(q0, q1, Int8{4, 5, 6, 7, 12, 13, 14, 15});
+    const Float8 sum = load8(out + r) + totals;
+    std::memcpy(out + r, &sum, sizeof sum);
+  }
+}
+#else
+GS3LAM_INLINE void add_lane_sums(const float* lanes, int n_rows, float* out) {
+  for (int j = 0; j < n_rows; ++j) {
+    float sum = 0.0f;
+    for (int lx = 0; lx < kTileSize; ++lx) sum += lanes[j * kTileSize + lx];
+    out[j] += sum;
+  }
+}
+#endif
 
 // One tile row's share of the backward for the Gaussian tg: lanes [lx0, lx0 +
 // kLanes) of row ly, of which those in `on` take it (the others get zero
@@ -93,7 +141,7 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
     vals_dot_g[i] = (partial[0][i] + partial[1][i]) + (partial[2][i] + partial[3][i]);
   for (int c = ch0; c < ch1; ++c) {
     const float* g = g_row + c * kTilePixels;
-    float* d = s.d_vals.data() + c * kTileSize + lx0;
+    float* d = s.d_lanes + (kSlotChannels + c) * kTileSize + lx0;
 #pragma omp simd
     for (int i = 0; i < kLanes; ++i) d[i] += weight[i] * g[i];
   }
@@ -107,12 +155,13 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
     const float dx = static_cast<float>(b.x0 + lx0 + i) - tg.u;
     const AlphaGradient ag =
         alpha_backward(opacity, gauss_row[i], conic, dx, dy, lane[i] > 0.0f ? d_alpha : 0.0f);
-    s.d_mean_x[lx0 + i] += ag.mean2d.x;
-    s.d_mean_y[lx0 + i] += ag.mean2d.y;
-    s.d_conic_a[lx0 + i] += ag.conic.a;
-    s.d_conic_b[lx0 + i] += ag.conic.b;
-    s.d_conic_c[lx0 + i] += ag.conic.c;
-    s.d_opacity[lx0 + i] += ag.opacity;
+    float* d = s.d_lanes + lx0 + i;
+    d[(kSlotMean + 0) * kTileSize] += ag.mean2d.x;
+    d[(kSlotMean + 1) * kTileSize] += ag.mean2d.y;
+    d[(kSlotConic + 0) * kTileSize] += ag.conic.a;
+    d[(kSlotConic + 1) * kTileSize] += ag.conic.b;
+    d[(kSlotConic + 2) * kTileSize] += ag.conic.c;
+    d[kSlotOpacity * kTileSize] += ag.opacity;
   }
 }
 
@@ -161,6 +210,8 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
   for (int ly = 0; ly < kTileSize; ++ly) s.row_active[ly] = 0u;
   // Channels whose gradient is accumulated: all, or only depth (z feeds the pose).
   const int ch0 = geometry_only ? 3 : 0, ch1 = geometry_only ? 4 : n_ch;
+  // Slots summed per Gaussian: whole groups of kLaneSumRows up to the last channel accumulated.
+  const int summed_slots = (kSlotChannels + ch1 + kLaneSumRows - 1) / kLaneSumRows * kLaneSumRows;
   // A pixel joins once k drops below its n_contrib, and then stays.
   int next_join = 0;
   const int64_t begin = in.tile_starts[tile];
@@ -186,10 +237,7 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
       on &= s.rows.bits[ly];
       if (!on) continue;
       if (!touched) {
-        std::fill(s.d_vals.begin(), s.d_vals.end(), 0.0f);
-        for (int lx = 0; lx < kTileSize; ++lx)
-          s.d_mean_x[lx] = s.d_mean_y[lx] = s.d_conic_a[lx] = s.d_conic_b[lx] = s.d_conic_c[lx] =
-              s.d_opacity[lx] = 0.0f;
+        std::fill_n(s.d_lanes, summed_slots * kTileSize, 0.0f);
         touched = true;
       }
       // Half a row when its pixels all lie in one half.
@@ -201,15 +249,7 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
         backward_row<kChannels, kTileSize>(s, b, tg, ly, 0, on, dy, up_ch, n_ch, ch0, ch1);
     }
     if (!touched) continue;
-    float* slot = grads + static_cast<size_t>(gid) * stride;
-    slot[kSlotMean] += lane_sum(s.d_mean_x);
-    slot[kSlotMean + 1] += lane_sum(s.d_mean_y);
-    slot[kSlotConic] += lane_sum(s.d_conic_a);
-    slot[kSlotConic + 1] += lane_sum(s.d_conic_b);
-    slot[kSlotConic + 2] += lane_sum(s.d_conic_c);
-    slot[kSlotOpacity] += lane_sum(s.d_opacity);
-    for (int c = ch0; c < ch1; ++c)
-      slot[kSlotChannels + c] += lane_sum(s.d_vals.data() + c * kTileSize);
+    add_lane_sums(s.d_lanes, summed_slots, grads + static_cast<size_t>(gid) * stride);
   }
 }
 
@@ -245,7 +285,8 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
     for (int t = 0; t < threads; ++t) std::fill_n(buffers + t * per_buffer, per_buffer, 0.0f);
     BackwardScratch scratch;
     scratch.up_ch.resize(static_cast<size_t>(kTilePixels) * n_ch);
-    scratch.d_vals.resize(static_cast<size_t>(kTileSize) * n_ch);
+    const LineAlignedFloats d_lanes(static_cast<size_t>(stride) * kTileSize);
+    scratch.d_lanes = d_lanes.data();
     for (double& v : scratch.background) v = 0.0;
     float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
