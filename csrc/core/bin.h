@@ -94,14 +94,13 @@ GS3LAM_HD bool footprint_touches(const Footprint& f, float x0, float x1, float y
   return false;
 }
 
-// Calls fn(tile id) for every tile the footprint touches, row by row. A box
+// Calls fn(tx, ty) for every tile the footprint touches, row by row. A box
 // of one tile is taken whole: testing it could only drop a Gaussian that
 // reaches no pixel centre, which the blend skips anyway.
 template <typename Fn>
-GS3LAM_HD void for_each_tile(const Camera& cam, Footprint f, Fn&& fn) {
-  const int tiles_x = cam.tiles_x();
+GS3LAM_HD void for_each_tile_xy(Footprint f, Fn&& fn) {
   if (f.rect.x0 == f.rect.x1 && f.rect.y0 == f.rect.y1) {
-    fn(f.rect.y0 * tiles_x + f.rect.x0);
+    fn(f.rect.x0, f.rect.y0);
     return;
   }
   f.b_over_a = f.conic.b / f.conic.a;
@@ -112,9 +111,16 @@ GS3LAM_HD void for_each_tile(const Camera& cam, Footprint f, Fn&& fn) {
     for (int tx = f.rect.x0; tx <= f.rect.x1; ++tx) {
       const float x0 = max_of(static_cast<float>(tx * kTileSize), f.px0);
       const float x1 = min_of(static_cast<float>(tx * kTileSize + kTileSize - 1), f.px1);
-      if (footprint_touches(f, x0, x1, y0, y1)) fn(ty * tiles_x + tx);
+      if (footprint_touches(f, x0, x1, y0, y1)) fn(tx, ty);
     }
   }
+}
+
+// The same, as fn(tile id).
+template <typename Fn>
+GS3LAM_HD void for_each_tile(const Camera& cam, const Footprint& f, Fn&& fn) {
+  const int tiles_x = cam.tiles_x();
+  for_each_tile_xy(f, [&](int tx, int ty) { fn(ty * tiles_x + tx); });
 }
 
 GS3LAM_HD int64_t footprint_tile_count(const Camera& cam, const Footprint& f) {
@@ -145,9 +151,8 @@ GS3LAM_HD int64_t footprint_tile_set(const Camera& cam, const Footprint& f, Tile
   if (w <= 0 || h <= 0 || w * h > kTileSetBits) return footprint_tile_count(cam, f);
   set.width = w;
   int64_t count = 0;
-  for_each_tile(cam, f, [&](int tile) {
-    const int dy = (tile - set.first_tile) / tiles_x, dx = tile - set.first_tile - dy * tiles_x;
-    set.mask |= uint64_t{1} << (dy * w + dx);
+  for_each_tile_xy(f, [&](int tx, int ty) {
+    set.mask |= uint64_t{1} << ((ty - f.rect.y0) * w + (tx - f.rect.x0));
     ++count;
   });
   return count;
