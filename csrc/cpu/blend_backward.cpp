@@ -253,6 +253,32 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
   }
 }
 
+// Splits the tiles into `parts` runs of consecutive tiles with about equal
+// work: part i is [bounds[i], bounds[i + 1]). A tile's work is taken as the
+// length of its pixels' lists (their n_contrib) plus a fixed share. Unlike a
+// dynamic schedule the split does not depend on timing, so the per-thread
+// sums stay deterministic; unlike interleaved tiles, neighbouring tiles (which
+// share most of their Gaussians) stay with one thread and its cache.
+std::vector<int64_t> balanced_tile_runs(const Camera& cam, const int32_t* n_contrib, int parts) {
+  const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
+  std::vector<double> done(static_cast<size_t>(n_tiles) + 1, 0.0);  // work of tiles before t
+  for (int64_t t = 0; t < n_tiles; ++t) {
+    const TileBox b = tile_box(cam, t);
+    double work = kTilePixels;
+    for (int ly = 0; ly < b.h; ++ly)
+      for (int lx = 0; lx < b.w; ++lx)
+        work += n_contrib[static_cast<int64_t>(b.y0 + ly) * cam.width + b.x0 + lx];
+    done[t + 1] = done[t] + work;
+  }
+  std::vector<int64_t> bounds(static_cast<size_t>(parts) + 1, n_tiles);
+  bounds[0] = 0;
+  for (int i = 1; i < parts; ++i) {
+    const double target = done[n_tiles] * i / parts;
+    bounds[i] = std::lower_bound(done.begin(), done.end(), target) - done.begin();
+  }
+  return bounds;
+}
+
 }  // namespace
 
 // Each thread accumulates per-Gaussian gradients into its own buffer (static
@@ -261,7 +287,6 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
                     const float* transmittance, const int32_t* n_contrib, const BlendGradients& up,
                     const BlendInputGradients& out, int num_threads) {
-  const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   // Whole cache lines per slot: a slot update touches as few lines as possible.
@@ -277,6 +302,7 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
   float* const buffers = buffer_lines.data();
   std::vector<double> bg_partial(static_cast<size_t>(threads) * 3, 0.0);
   const PackedGaussians packed(in, packed_buffer);  // as the forward pass packed it
+  const std::vector<int64_t> runs = balanced_tile_runs(cam, n_contrib, threads);
 
 #pragma omp parallel num_threads(threads)
   {
@@ -290,11 +316,12 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
     for (double& v : scratch.background) v = 0.0;
     float* grads = buffers + me * per_buffer;
 #pragma omp for schedule(static, 1)
-    for (int64_t tile = 0; tile < n_tiles; ++tile)
-      with_channel_count(n_ch, [&](auto k) {
-        blend_tile_backward<decltype(k)::value>(cam, in, packed, transmittance, n_contrib, up,
-                                                out.geometry_only, tile, stride, grads, scratch);
-      });
+    for (int part = 0; part < threads; ++part)
+      for (int64_t tile = runs[part]; tile < runs[part + 1]; ++tile)
+        with_channel_count(n_ch, [&](auto k) {
+          blend_tile_backward<decltype(k)::value>(cam, in, packed, transmittance, n_contrib, up,
+                                                  out.geometry_only, tile, stride, grads, scratch);
+        });
     for (int c = 0; c < 3; ++c) bg_partial[3 * me + c] = scratch.background[c];
   }
 
