@@ -158,9 +158,17 @@ def _l1_of_outputs(output: Any) -> torch.Tensor:
 def _timed_with_peak_memory(
     fn: Callable[[], Any], warmup: int, iters: int, device: torch.device
 ) -> tuple[TimingStats, Optional[int]]:
+    """Peak memory of the first warm-up call (None without warm-up), then the timing.
+
+    The timed calls run without the memory sampler: on the CPU it is a thread that wakes
+    every millisecond, and on a 2-core machine it preempted OpenMP workers mid-region,
+    slowing and spreading the calls it was meant only to watch.
+    """
+    if warmup == 0:
+        return median_ms(fn, 0, iters, device), None
     with measure_peak_memory(device) as peak:
-        stats = median_ms(fn, warmup, iters, device)
-    return stats, peak.bytes
+        fn()
+    return median_ms(fn, warmup - 1, iters, device), peak.bytes
 
 
 def _time_cuda(fn: Callable[[], Any], iters: int, device: torch.device) -> list[float]:

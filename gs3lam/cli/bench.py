@@ -129,7 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="isotropic [N,1] scales as in GS3LAM's and SplaTAM's maps, or "
         "anisotropic [N,3] (default: %(default)s)",
     )
-    r.add_argument("--warmup", type=_int_at_least(0), help="untimed calls (default: 5 CUDA, 2 CPU)")
+    r.add_argument(
+        "--warmup",
+        type=_int_at_least(0),
+        help="untimed calls, the first of which measures peak memory (default: 5 CUDA, 2 CPU)",
+    )
     r.add_argument("--iters", type=_int_at_least(1), help="timed calls (default: 20 CUDA, 5 CPU)")
     r.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
     r.add_argument(

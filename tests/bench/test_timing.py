@@ -1,3 +1,4 @@
+import contextlib
 from types import SimpleNamespace
 
 import pytest
@@ -108,3 +109,41 @@ def test_time_rasterize_runs_forward_without_grad_and_backward_into_every_input(
         "peak_memory_forward_bytes",
         "peak_memory_forward_backward_bytes",
     }
+
+
+def test_memory_is_sampled_around_the_first_warm_up_call_only(monkeypatch):
+    # The CPU sampler is a thread waking every millisecond: running it during the timed
+    # calls slowed them on a 2-core machine. Each phase's first call is measured, then
+    # the remaining warm-up calls and the timed calls run without it.
+    sampling = {"on": False, "blocks": 0}
+
+    @contextlib.contextmanager
+    def fake_measure(device):
+        sampling["on"] = True
+        sampling["blocks"] += 1
+        yield SimpleNamespace(bytes=123)
+        sampling["on"] = False
+
+    monkeypatch.setattr(timing, "measure_peak_memory", fake_measure)
+    seen = []
+    toy = ToyRasterizer()
+
+    def recording(**kwargs):
+        seen.append(sampling["on"])
+        return toy(**kwargs)
+
+    result = time_rasterize(
+        make_boxroom(50, 8, 6, 3), "cpu", warmup=2, iters=3, rasterize_fn=recording
+    )
+    assert seen == [True, False, False, False, False] * 2
+    assert sampling["blocks"] == 2
+    assert result.peak_memory_forward_bytes == result.peak_memory_forward_backward_bytes == 123
+
+    # Without warm-up there is no call to measure: no sampler, no figure.
+    sampling["blocks"] = 0
+    seen.clear()
+    result = time_rasterize(
+        make_boxroom(50, 8, 6, 3), "cpu", warmup=0, iters=2, rasterize_fn=recording
+    )
+    assert seen == [False] * 4 and sampling["blocks"] == 0
+    assert result.peak_memory_forward_bytes is None
