@@ -4,6 +4,7 @@
 #include <stdexcept>
 #include <vector>
 
+#include "bits.h"
 #include "parallel.h"
 #include "stages.h"
 
@@ -48,12 +49,7 @@ template <typename Fn>
 void for_each_tile_in(const Camera& cam, const TileSet& set, Fn&& fn) {
   const int tiles_x = cam.tiles_x();
   for (uint64_t m = set.mask; m != 0u; m &= m - 1u) {
-#if defined(__GNUC__) || defined(__clang__)
-    const int bit = __builtin_ctzll(m);
-#else
-    int bit = 0;
-    while (!((m >> bit) & 1u)) ++bit;
-#endif
+    const int bit = lowest_bit(m);
     fn(set.first_tile + (bit / set.width) * tiles_x + bit % set.width);
   }
 }

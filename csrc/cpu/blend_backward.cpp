@@ -108,8 +108,8 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
   const float* T_final = s.T_final + row;
   const float* alpha_minus_bg = s.alpha_minus_bg + row;
   const float* g_row = up_ch + row;
-  const float* alpha_row = s.rows.alpha[ly] + lx0;
-  const float* gauss_row = s.rows.gauss[ly] + lx0;
+  const float* alpha_row = s.rows.alpha + row;
+  const float* gauss_row = s.rows.gauss + row;
   float lane[kLanes], weight[kLanes], vals_dot_g[kLanes];
   // Lane flags as 0/1 floats: bools would keep GCC from vectorising.
 #pragma omp simd

@@ -15,6 +15,7 @@
 #include "../core/bin.h"
 #include "../core/blend.h"
 #include "../core/camera.h"
+#include "bits.h"
 #include "clones.h"
 #include "stages.h"
 
@@ -111,16 +112,6 @@ GS3LAM_INLINE uint32_t row_alphas_from(const TileBox& b, int lx0, float u, float
     gauss[lx0 + i] = s.gauss;
   }
   return positive_mask<kLanes>(alpha + lx0) << lx0;
-}
-
-inline int lowest_bit(uint32_t m) {
-#if defined(__GNUC__) || defined(__clang__)
-  return __builtin_ctz(m);
-#else
-  int i = 0;
-  while (!(m & 1u)) m >>= 1, ++i;
-  return i;
-#endif
 }
 
 // Channels blended with the same weights: color (3), depth (1), features (C).
@@ -265,8 +256,9 @@ constexpr uint32_t kLowHalfRow = (1u << kHalfRow) - 1u;
 // One Gaussian's alphas and exp(power) on the tile rows it reaches, and per
 // row the bits of the pixels with alpha > 0 (valid on the rows evaluated).
 struct GaussianRows {
-  float alpha[kTileSize][kTileSize] = {};  // zeroed once: unevaluated lanes stay finite
-  float gauss[kTileSize][kTileSize] = {};
+  // Per pixel (ly * kTileSize + lx); zeroed once, so unevaluated lanes stay finite.
+  float alpha[kTilePixels] = {};
+  float gauss[kTilePixels] = {};
   uint32_t bits[kTileSize] = {};
 };
 
@@ -276,8 +268,8 @@ GS3LAM_INLINE void evaluate_rows_from(const TileBox& b, int lx0, const TileGauss
   for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
     if (!(row_active[ly] & tg.span)) continue;
     const float dy = static_cast<float>(b.y0 + ly) - tg.v;
-    r.bits[ly] =
-        row_alphas_from<kLanes>(b, lx0, tg.u, dy, tg.conic, tg.opacity, r.alpha[ly], r.gauss[ly]);
+    r.bits[ly] = row_alphas_from<kLanes>(b, lx0, tg.u, dy, tg.conic, tg.opacity,
+                                         r.alpha + ly * kTileSize, r.gauss + ly * kTileSize);
   }
 }
 
