@@ -13,8 +13,16 @@ namespace gs3lam::cpu {
 namespace {
 
 // Per-Gaussian gradient slots in a thread's buffer: mean2d (2), conic (3),
-// opacity (1), then the blended channels (color 3, depth 1, features C).
-constexpr int kSlotMean = 0, kSlotConic = 2, kSlotOpacity = 5, kSlotChannels = 6;
+// opacity (1), depth, color (3), features (C). Depth comes before color, unlike
+// in the blended channels, so that the pose-only pass (geometry and depth)
+// needs only the first kLaneSumRows slots.
+constexpr int kSlotMean = 0, kSlotConic = 2, kSlotOpacity = 5, kSlotDepth = 6, kSlotColor = 7,
+              kSlotFeatures = 10;
+
+// The slot of blended channel c (color 0-2, depth 3, features from 4).
+GS3LAM_INLINE int channel_slot(int c) {
+  return c < 3 ? kSlotColor + c : c == 3 ? kSlotDepth : kSlotFeatures + (c - 4);
+}
 
 // Per-thread buffers are N x stride floats each; beyond this budget fewer
 // threads share the work rather than the memory growing with the core count.
@@ -141,7 +149,7 @@ GS3LAM_INLINE void backward_row(BackwardScratch& s, const TileBox& b, const Tile
     vals_dot_g[i] = (partial[0][i] + partial[1][i]) + (partial[2][i] + partial[3][i]);
   for (int c = ch0; c < ch1; ++c) {
     const float* g = g_row + c * kTilePixels;
-    float* d = s.d_lanes + (kSlotChannels + c) * kTileSize + lx0;
+    float* d = s.d_lanes + channel_slot(c) * kTileSize + lx0;
 #pragma omp simd
     for (int i = 0; i < kLanes; ++i) d[i] += weight[i] * g[i];
   }
@@ -210,8 +218,9 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
   for (int ly = 0; ly < kTileSize; ++ly) s.row_active[ly] = 0u;
   // Channels whose gradient is accumulated: all, or only depth (z feeds the pose).
   const int ch0 = geometry_only ? 3 : 0, ch1 = geometry_only ? 4 : n_ch;
-  // Slots summed per Gaussian: whole groups of kLaneSumRows up to the last channel accumulated.
-  const int summed_slots = (kSlotChannels + ch1 + kLaneSumRows - 1) / kLaneSumRows * kLaneSumRows;
+  // Slots summed per Gaussian: whole groups of kLaneSumRows up to the last one accumulated.
+  const int used_slots = geometry_only ? kSlotDepth + 1 : kSlotFeatures + C;
+  const int summed_slots = (used_slots + kLaneSumRows - 1) / kLaneSumRows * kLaneSumRows;
   // A pixel joins once k drops below its n_contrib, and then stays.
   int next_join = 0;
   const int64_t begin = in.tile_starts[tile];
@@ -290,7 +299,7 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
   const int n_ch = blend_channels(in);
   const int C = in.n_features;
   // Whole cache lines per slot: a slot update touches as few lines as possible.
-  const int stride = LineAlignedFloats::round_up(kSlotChannels + n_ch);
+  const int stride = LineAlignedFloats::round_up(kSlotFeatures + C);
   const double per_thread = static_cast<double>(std::max<int64_t>(n, 1)) * stride * sizeof(float);
   const int threads =
       std::max(1, std::min(num_threads, static_cast<int>(kBufferBudgetBytes / per_thread)));
@@ -336,12 +345,12 @@ void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* 
     out.means2d[2 * i] = s[kSlotMean];
     out.means2d[2 * i + 1] = s[kSlotMean + 1];
     for (int c = 0; c < 3; ++c) out.conics[3 * i + c] = s[kSlotConic + c];
-    out.depths[i] = s[kSlotChannels + 3];
+    out.depths[i] = s[kSlotDepth];
     if (out.geometry_only) continue;
     out.opacities[i] = s[kSlotOpacity];
-    for (int c = 0; c < 3; ++c) out.colors[3 * i + c] = s[kSlotChannels + c];
+    for (int c = 0; c < 3; ++c) out.colors[3 * i + c] = s[kSlotColor + c];
     for (int c = 0; c < C; ++c)
-      out.features[static_cast<int64_t>(C) * i + c] = s[kSlotChannels + 4 + c];
+      out.features[static_cast<int64_t>(C) * i + c] = s[kSlotFeatures + c];
   }
   if (out.geometry_only) return;
   for (int c = 0; c < 3; ++c) {
