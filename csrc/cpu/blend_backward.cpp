@@ -240,11 +240,10 @@ GS3LAM_CLONED void blend_tile_backward(const Camera& cam, const BlendInputs& in,
     evaluate_rows(b, tg, s.row_active, s.rows);
     bool touched = false;
     for (int ly = tg.range.ly0; ly < tg.range.ly1; ++ly) {
-      uint32_t on = s.row_active[ly] & tg.span;
+      // bits[ly] is stale on rows evaluate_rows skipped, where row_active & span is 0.
+      const uint32_t on = s.row_active[ly] & tg.span & s.rows.bits[ly];
       if (!on) continue;
       const float dy = static_cast<float>(b.y0 + ly) - tg.v;
-      on &= s.rows.bits[ly];
-      if (!on) continue;
       if (!touched) {
         std::fill_n(s.d_lanes, summed_slots * kTileSize, 0.0f);
         touched = true;
