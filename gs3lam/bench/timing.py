@@ -45,7 +45,8 @@ class TimingStats:
 @dataclass(frozen=True)
 class RasterizeTiming:
     """Forward-only and forward+backward timings of one scene, with peak memory (see
-    `gs3lam.bench.memory` for how it is measured on each device; None where it cannot be)."""
+    `gs3lam.bench.memory` for how it is measured on each device; it is the first warm-up
+    call's, and None without warm-up or where it cannot be measured)."""
 
     forward: TimingStats
     forward_backward: TimingStats
