@@ -12,36 +12,44 @@ namespace gs3lam::cpu {
 
 namespace {
 
-struct DepthSortScratch {
-  std::vector<uint32_t> keys, keys_tmp;
-  std::vector<int32_t> ids_tmp;
-};
-
-// Stable LSD radix sort of ids by the bits of their depths, 8 bits a pass; a
-// pass whose digit is the same for every key (often the exponent byte) is skipped.
-void sort_by_depth(int32_t* ids, int64_t count, const float* depths, DepthSortScratch& s) {
-  s.keys.resize(static_cast<size_t>(count));
-  s.keys_tmp.resize(static_cast<size_t>(count));
-  s.ids_tmp.resize(static_cast<size_t>(count));
-  for (int64_t e = 0; e < count; ++e) s.keys[e] = depth_key_bits(depths[ids[e]]);
-  int32_t* src_ids = ids;
-  int32_t* dst_ids = s.ids_tmp.data();
-  uint32_t* src_keys = s.keys.data();
-  uint32_t* dst_keys = s.keys_tmp.data();
-  for (int shift = 0; shift < 32; shift += 8) {
-    int64_t start[257] = {0};
-    for (int64_t e = 0; e < count; ++e) ++start[((src_keys[e] >> shift) & 0xffu) + 1];
-    if (count == 0 || start[((src_keys[0] >> shift) & 0xffu) + 1] == count) continue;
-    for (int d = 0; d < 256; ++d) start[d + 1] += start[d];
-    for (int64_t e = 0; e < count; ++e) {
-      const int64_t at = start[(src_keys[e] >> shift) & 0xffu]++;
-      dst_keys[at] = src_keys[e];
-      dst_ids[at] = src_ids[e];
-    }
-    std::swap(src_keys, dst_keys);
-    std::swap(src_ids, dst_ids);
+// Stable LSD radix sort of ids by the bits of their depths, 11 bits a pass
+// (three passes; the counts fit in L1), on keys packed with their ids so each
+// pass moves one word. All digit counts come from one sweep, and a pass whose
+// digit is the same for every key (often the top one) is skipped.
+void sort_by_depth(int32_t* ids, int64_t count, const float* depths) {
+  constexpr int kDigitBits = 11, kPasses = 3, kDigits = 1 << kDigitBits;
+  std::vector<uint64_t> keys(static_cast<size_t>(count)), tmp(static_cast<size_t>(count));
+  std::vector<int64_t> starts(static_cast<size_t>(kPasses) * kDigits, 0);
+  for (int64_t e = 0; e < count; ++e) {
+    const uint32_t bits = depth_key_bits(depths[ids[e]]);
+    keys[e] = static_cast<uint64_t>(bits) << 32 | static_cast<uint32_t>(ids[e]);
+    for (int p = 0; p < kPasses; ++p)
+      ++starts[p * kDigits + (bits >> (p * kDigitBits) & (kDigits - 1))];
   }
-  if (src_ids != ids) std::copy(src_ids, src_ids + count, ids);
+  uint64_t* src = keys.data();
+  uint64_t* dst = tmp.data();
+  for (int p = 0; p < kPasses; ++p) {
+    int64_t* start = starts.data() + p * kDigits;
+    const int shift = 32 + p * kDigitBits;
+    if (count == 0 || start[src[0] >> shift & (kDigits - 1)] == count) continue;
+    int64_t running = 0;
+    for (int d = 0; d < kDigits; ++d) {
+      const int64_t c = start[d];
+      start[d] = running;
+      running += c;
+    }
+    for (int64_t e = 0; e < count; ++e) dst[start[src[e] >> shift & (kDigits - 1)]++] = src[e];
+    std::swap(src, dst);
+  }
+  for (int64_t e = 0; e < count; ++e) ids[e] = static_cast<int32_t>(src[e]);
+}
+
+constexpr int kPrefetchAhead = 16;
+
+inline void prefetch(const void* p) {
+#if defined(__GNUC__) || defined(__clang__)
+  __builtin_prefetch(p);
+#endif
 }
 
 // Calls fn(tile id) for each tile of a set with width > 0, row by row.
@@ -56,20 +64,27 @@ void for_each_tile_in(const Camera& cam, const TileSet& set, Fn&& fn) {
 
 }  // namespace
 
-// Gaussians are binned in index order (their inputs are read sequentially;
-// reading them in depth order, i.e. at random, cost most of this stage), then
-// each tile's list is sorted front to back, equal depths by index. Threads own
-// contiguous index chunks (static schedule) and write after lower threads, so
-// the result does not depend on timing.
+// The visible Gaussians are sorted front to back once (equal depths by index),
+// then listed in their tiles in that order, so each tile's list comes out
+// sorted (sorting each tile's list instead, about 3x as many keys, made this
+// stage 50 % slower). Threads own contiguous chunks of the depth order (static schedule)
+// and write after lower threads, so the result does not depend on timing.
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
                    const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
                    const TileBins& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
-  // Gaussian i owns entries [first[i], first[i + 1]) of `tiles`.
-  std::vector<int64_t> first(static_cast<size_t>(n) + 1, 0);
-  for (int64_t i = 0; i < n; ++i) first[i + 1] = first[i] + (radii[i] > 0 ? tiles_touched[i] : 0);
-  if (first[n] != n_isect) throw std::runtime_error("bin_gaussians: intersection count mismatch");
+  std::vector<int32_t> order(static_cast<size_t>(n));
+  int64_t m = 0;
+  for (int64_t i = 0; i < n; ++i) {  // branch-free: visibility is random in index order
+    order[m] = static_cast<int32_t>(i);
+    m += radii[i] > 0;
+  }
+  sort_by_depth(order.data(), m, depths);
+  // The Gaussian of depth rank r owns entries [first[r], first[r + 1]) of `tiles`.
+  std::vector<int64_t> first(static_cast<size_t>(m) + 1, 0);
+  for (int64_t r = 0; r < m; ++r) first[r + 1] = first[r] + tiles_touched[order[r]];
+  if (first[m] != n_isect) throw std::runtime_error("bin_gaussians: intersection count mismatch");
   std::vector<int32_t> tiles(static_cast<size_t>(n_isect));
   std::vector<int64_t> counts(static_cast<size_t>(num_threads) * n_tiles, 0);
   bool consistent = true;
@@ -77,11 +92,15 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
   {
     int64_t* mine = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < n; ++i) {
-      if (radii[i] <= 0) continue;
+    for (int64_t r = 0; r < m; ++r) {
+      // Fetch ahead: depth order is random in memory, and the loop's branches
+      // depend on the set, so its loads would not overlap (3x slower).
+      if (tile_sets != nullptr && r + kPrefetchAhead < m)
+        prefetch(tile_sets + order[r + kPrefetchAhead]);
+      const int32_t i = order[r];
       // The projection counted these very tiles; never write past them.
-      int32_t* t = tiles.data() + first[i];
-      int32_t* const stop = tiles.data() + first[i + 1];
+      int32_t* t = tiles.data() + first[r];
+      int32_t* const stop = tiles.data() + first[r + 1];
       const auto list = [&](int tile) {
         if (t == stop) return;
         *t++ = tile;
@@ -113,19 +132,9 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
   {
     int64_t* cursor = counts.data() + thread_index() * n_tiles;
 #pragma omp for schedule(static)
-    for (int64_t i = 0; i < n; ++i)
-      for (int64_t e = first[i]; e < first[i + 1]; ++e)
-        out.sorted_ids[cursor[tiles[e]]++] = static_cast<int32_t>(i);
-  }
-  // Front to back within each tile; the lists are in index order, so a stable
-  // sort by depth breaks ties by index.
-#pragma omp parallel num_threads(num_threads)
-  {
-    DepthSortScratch scratch;
-#pragma omp for schedule(dynamic, 4)
-    for (int64_t t = 0; t < n_tiles; ++t)
-      sort_by_depth(out.sorted_ids + out.tile_starts[t],
-                    out.tile_starts[t + 1] - out.tile_starts[t], depths, scratch);
+    for (int64_t r = 0; r < m; ++r)
+      for (int64_t e = first[r]; e < first[r + 1]; ++e)
+        out.sorted_ids[cursor[tiles[e]]++] = order[r];
   }
 }
 

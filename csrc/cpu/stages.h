@@ -16,8 +16,8 @@ void project_backward(const GaussianInputs& g, const Camera& cam, const int32_t*
                       const ProjectGradients& up, const ProjectInputGradients& out,
                       int num_threads);
 
-// A counting sort of the visible Gaussians by tile, then each tile's list sorted
-// front to back (equal depths by index).
+// Per-tile lists of the visible Gaussians, front to back (equal depths by
+// index): one sort by depth, then a counting sort by tile.
 // Each Gaussian is listed in the tiles its footprint touches (core/bin.h).
 // tiles_touched: the projection's count per Gaussian (the same footprint);
 // tile_sets: the projection's tile sets, or null (each footprint is walked again).
