@@ -114,8 +114,8 @@ PYBIND11_MODULE(_C, m) {
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
-        gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in, as<float>(packed), out,
-                                   num_threads);
+        return gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in,
+                                          as<float>(packed), out, num_threads);
       },
       nogil);
 

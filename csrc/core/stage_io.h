@@ -12,6 +12,32 @@
 
 namespace gs3lam {
 
+// Bits of the input status the forward stages report (CUDA: the projection;
+// CPU: the blend's packing), mirrored by INPUT_STATUS_ERRORS in stages.py.
+enum InputStatus : int32_t {
+  kBadViewmat = 1,    // non-finite, or last row not [0, 0, 0, 1]
+  kBadK = 2,          // non-finite, or not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0
+  kBadOpacities = 4,  // any NaN or infinite entry
+  kBadColors = 8,
+  kBadFeatures = 16,
+  kBadBackground = 32,
+};
+
+// Whether the count values at v (null: none) are all finite.
+GS3LAM_HD bool all_finite(const float* v, int64_t count) {
+  if (v == nullptr) return true;
+#if defined(__CUDA_ARCH__)
+  bool ok = true;
+  for (int64_t k = 0; k < count; ++k) ok = ok && isfinite(v[k]);
+  return ok;
+#else
+  // v * 0 is 0 for a finite v and NaN for NaN or +-inf; a sum, unlike &&, vectorises.
+  float zero = 0.0f;
+  for (int64_t k = 0; k < count; ++k) zero += v[k] * 0.0f;
+  return zero == 0.0f;
+#endif
+}
+
 // Inputs of every stage that reads Gaussians.
 struct GaussianInputs {
   int64_t n;

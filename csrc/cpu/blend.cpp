@@ -91,10 +91,11 @@ int64_t blend_record_floats(int64_t n, int n_features) {
   return PackedGaussians::buffer_floats(n, n_features);
 }
 
-void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
-                   const BlendOutputs& out, int num_threads) {
+int32_t blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                      const BlendOutputs& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
-  const PackedGaussians packed = PackedGaussians::pack(in, n, packed_buffer, num_threads);
+  int32_t status = all_finite(in.background, 3) ? 0 : kBadBackground;
+  const PackedGaussians packed = PackedGaussians::pack(in, n, packed_buffer, num_threads, status);
 #pragma omp parallel num_threads(num_threads)
   {
     ForwardScratch scratch;
@@ -105,6 +106,7 @@ void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* p
         blend_tile<decltype(k)::value>(cam, in, packed, out, tile, scratch);
       });
   }
+  return status;
 }
 
 }  // namespace gs3lam::cpu

@@ -29,9 +29,11 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
 // Floats of the packed-record buffer the blend passes share (tile_walk.h).
 int64_t blend_record_floats(int64_t n, int n_features);
 
-// Packs the Gaussians' records into packed_buffer, then blends.
-void blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
-                   const BlendOutputs& out, int num_threads);
+// Packs the Gaussians' records into packed_buffer, then blends. Returns the
+// InputStatus bits (core/stage_io.h) of non-finite opacities, colours,
+// features or background; the outputs are then meaningless.
+int32_t blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
+                      const BlendOutputs& out, int num_threads);
 
 // packed_buffer: as blend_forward() left it for the same inputs.
 void blend_backward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,

@@ -192,14 +192,21 @@ class PackedGaussians {
   // The records in `buffer`, as pack() left them.
   PackedGaussians(const BlendInputs& in, float* buffer)
       : stride_(stride(in.n_features)), data_(LineAlignedFloats::align(buffer)) {}
-  // Packs the records of the n Gaussians into `buffer`.
-  static PackedGaussians pack(const BlendInputs& in, int64_t n, float* buffer, int num_threads) {
+  // Packs the records of the n Gaussians into `buffer`. Checks on the way that
+  // every Gaussian's opacity, colour and features are finite: status gets the
+  // InputStatus bits of those that are not.
+  static PackedGaussians pack(const BlendInputs& in, int64_t n, float* buffer, int num_threads,
+                              int32_t& status) {
     PackedGaussians packed(in, buffer);
     const int C = in.n_features;
     float* const data = packed.data_;
     const int stride = packed.stride_;
-#pragma omp parallel for schedule(static) num_threads(num_threads)
+    int32_t bad = 0;
+#pragma omp parallel for schedule(static) num_threads(num_threads) reduction(| : bad)
     for (int64_t g = 0; g < n; ++g) {
+      if (!all_finite(in.opacities + g, 1)) bad |= kBadOpacities;
+      if (!all_finite(in.colors + 3 * g, 3)) bad |= kBadColors;
+      if (C > 0 && !all_finite(in.features + static_cast<int64_t>(C) * g, C)) bad |= kBadFeatures;
       if (in.radii[g] <= 0) continue;  // culled: in no tile list, never read
       float* r = data + g * stride;
       r[0] = in.means2d[2 * g];
@@ -214,6 +221,7 @@ class PackedGaussians {
       const float* f = in.features + static_cast<int64_t>(C) * g;
       for (int c = 0; c < C; ++c) r[kChannels + 4 + c] = f[c];
     }
+    status |= bad;
     return packed;
   }
   const float* record(int32_t g) const { return data_ + static_cast<int64_t>(g) * stride_; }

@@ -24,14 +24,6 @@ __device__ int32_t camera_status(const DeviceCamera& c) {
   return k_ok ? bad : bad | kBadK;
 }
 
-// Null (not given) counts as finite.
-__device__ bool all_finite(const float* v, int64_t count) {
-  if (v == nullptr) return true;
-  bool ok = true;
-  for (int64_t k = 0; k < count; ++k) ok = ok && isfinite(v[k]);
-  return ok;
-}
-
 // Gaussian i's appearance; thread 0 also checks the camera and the background.
 __device__ int32_t input_status(int64_t i, const GaussianInputs& g, const AppearanceInputs& a,
                                 const DeviceCamera& cam) {

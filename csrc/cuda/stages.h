@@ -29,16 +29,7 @@ struct AppearanceInputs {
   const float* background;  // [3]
 };
 
-// Bits of the projection's status word [1] (set, never cleared, by the kernel).
-enum InputStatus : int32_t {
-  kBadViewmat = 1,    // non-finite, or last row not [0, 0, 0, 1]
-  kBadK = 2,          // non-finite, or not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0
-  kBadOpacities = 4,  // any NaN or infinite entry
-  kBadColors = 8,
-  kBadFeatures = 16,
-  kBadBackground = 32,
-};
-
+// status: [1] InputStatus bits (core/stage_io.h), set, never cleared, by the kernel.
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
                      const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
                      cudaStream_t stream);

@@ -173,8 +173,10 @@ def rasterize(
         >>> out.color.shape, out.depth.shape, out.radii.shape
         (torch.Size([48, 64, 3]), torch.Size([48, 64, 1]), torch.Size([100]))
     """
+    # Opacities, colours, features and background are checked for non-finite values on
+    # the way by the native stages (stages.blend on the CPU, the projection on CUDA).
     x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
-                     features, background, near, far)  # fmt: skip
+                     features, background, near, far, check_values=False)  # fmt: skip
     if x.viewmat.is_cuda:
         # Checked on the device and reported with the intersection count, so
         # validation costs no extra host sync (stages.bin_gaussians).

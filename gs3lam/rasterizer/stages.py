@@ -68,13 +68,12 @@ def _threads() -> int:
     return max(1, torch.get_num_threads())
 
 
-def _launch(stage: str, like: torch.Tensor, *args: object) -> None:
+def _launch(stage: str, like: torch.Tensor, *args: object) -> object:
     """Calls ``<stage>_cuda(device, stream, *args)`` or ``<stage>_cpu(*args, threads)``."""
     if like.device.type == "cuda":
         fn = getattr(native(), stage + "_cuda")
-        fn(like.device.index, torch.cuda.current_stream(like.device).cuda_stream, *args)
-    else:
-        getattr(native(), stage + "_cpu")(*args, _threads())
+        return fn(like.device.index, torch.cuda.current_stream(like.device).cuda_stream, *args)
+    return getattr(native(), stage + "_cpu")(*args, _threads())
 
 
 def project(
@@ -138,7 +137,8 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
     return bins
 
 
-# Bits of the CUDA projection's status word (csrc/cuda/stages.h InputStatus).
+# Bits of the input status (csrc/core/stage_io.h InputStatus) that the CUDA projection
+# and the CPU blend report.
 INPUT_STATUS_ERRORS = {
     1: "viewmat has non-finite entries or its last row is not [0, 0, 0, 1]",
     2: "K must be a finite pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
@@ -147,6 +147,12 @@ INPUT_STATUS_ERRORS = {
     16: "features has non-finite (NaN or infinite) entries",
     32: "background has non-finite (NaN or infinite) entries",
 }
+
+
+def raise_for_input_status(status: int) -> None:
+    for bit, message in INPUT_STATUS_ERRORS.items():
+        if status & bit:
+            raise ValueError(message)
 
 
 def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
@@ -166,9 +172,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     )  # fmt: skip
     total = offsets[-1:] if n > 0 else offsets.new_zeros(1)
     n_isect, status = torch.cat([total, proj.input_status.to(torch.int64)]).tolist()
-    for bit, message in INPUT_STATUS_ERRORS.items():
-        if status & bit:
-            raise ValueError(message)
+    raise_for_input_status(status)
     sort_temp_bytes = c.sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
     keys = torch.empty(2, n_isect, dtype=torch.int64, device=dev)
     ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
@@ -208,7 +212,7 @@ def blend(
         n_contrib=torch.empty(h, w, dtype=torch.int32, **kw),
         packed=packed,
     )
-    _launch(
+    status = _launch(
         "blend_forward", colors,
         *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
         _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
@@ -216,6 +220,8 @@ def blend(
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
         _ptr(out.n_contrib),
     )  # fmt: skip
+    if status:  # the CPU checks opacities, colours, features and background while packing
+        raise_for_input_status(status)
     return out
 
 

@@ -202,9 +202,13 @@ class RasterInputs:
 
 def check_inputs(
     means, quats, scales, opacities, colors, viewmat, K, width, height, features, background,
-    near, far, means_dtypes: Sequence[torch.dtype] = (torch.float32,),
+    near, far, means_dtypes: Sequence[torch.dtype] = (torch.float32,), check_values: bool = True,
 ) -> RasterInputs:  # fmt: skip
-    """Checks every argument of rasterize(); all tensors must share means' device and dtype."""
+    """Checks every argument of rasterize(); all tensors must share means' device and dtype.
+
+    check_values: also that opacities, colors, features and background are finite (on the
+    CPU; on CUDA a host read per call). The native stages check them on the way instead.
+    """
     means = check_tensor("means", means, (None, 3), dtypes=means_dtypes)
     n = means.shape[0]
     kw = {"device": check_device("means", means), "dtypes": (means.dtype,)}
@@ -224,7 +228,7 @@ def check_inputs(
     K = check_tensor("K", K, (3, 3), **kw)
     width, height = check_image_size(width, height)
     near, far = check_clip_planes(near, far)
-    if means.device.type == "cpu":  # on CUDA a host read per call: checked on the device there
+    if check_values and means.device.type == "cpu":
         check_finite({"opacities": opacities, "colors": colors, "features": features,
                       "background": background})  # fmt: skip
     check_memory(n, features.shape[1], width, height, means.device)

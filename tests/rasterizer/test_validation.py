@@ -1,4 +1,5 @@
-"""Bad input to gs3lam.rasterize raises ValueError naming the argument, before native code runs."""
+"""Bad input to gs3lam.rasterize raises ValueError naming the argument: before native code
+runs, except for non-finite appearance values, which the native stages find on the way."""
 
 from __future__ import annotations
 
@@ -130,6 +131,19 @@ def _viewmat_with(i: int, j: int, value: float) -> torch.Tensor:
 @pytest.mark.parametrize("pos", [(0, 0), (1, 2), (2, 3), (3, 3)])
 def test_non_finite_viewmat(pos, value):
     expect_error("viewmat", viewmat=_viewmat_with(*pos, value))
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("name", ["opacities", "colors", "features", "background"])
+@pytest.mark.parametrize("fn", [gs3lam.rasterize, rasterize_reference], ids=["native", "reference"])
+def test_non_finite_appearance(fn, name, value):
+    """Checked for every Gaussian, also one behind the camera that no pixel sees (the
+    native CPU path checks while packing the visible ones' records)."""
+    args = good_args()
+    args["means"][0, 2] = -3.0
+    bad = args[name].clone()
+    bad.view(-1)[0] = value
+    expect_error(name, fn=fn, **{name: bad, "means": args["means"]})
 
 
 @pytest.mark.parametrize(
