@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <cstring>
 
 #include "bin.h"
 #include "camera.h"
@@ -31,10 +32,16 @@ GS3LAM_HD bool all_finite(const float* v, int64_t count) {
   for (int64_t k = 0; k < count; ++k) ok = ok && isfinite(v[k]);
   return ok;
 #else
-  // v * 0 is 0 for a finite v and NaN for NaN or +-inf; a sum, unlike &&, vectorises.
-  float zero = 0.0f;
-  for (int64_t k = 0; k < count; ++k) zero += v[k] * 0.0f;
-  return zero == 0.0f;
+  // NaN and +-inf have every exponent bit set. An integer |, unlike && (or a
+  // float sum, which may not be reordered), vectorises.
+  constexpr uint32_t kExponent = 0x7f800000u;
+  uint32_t bad = 0u;
+  for (int64_t k = 0; k < count; ++k) {
+    uint32_t bits;
+    std::memcpy(&bits, v + k, sizeof(bits));
+    bad |= static_cast<uint32_t>((bits & kExponent) == kExponent);
+  }
+  return bad == 0u;
 #endif
 }
 
