@@ -67,8 +67,9 @@ void for_each_tile_in(const Camera& cam, const TileSet& set, Fn&& fn) {
 // The visible Gaussians are sorted front to back once (equal depths by index),
 // then listed in their tiles in that order, so each tile's list comes out
 // sorted (sorting each tile's list instead, about 3x as many keys, made this
-// stage 50 % slower). Threads own contiguous chunks of the depth order (static schedule)
-// and write after lower threads, so the result does not depend on timing.
+// stage 50 % slower). Threads own contiguous chunks of the depth order (static
+// schedule) and write after lower threads, so the result does not depend on
+// timing.
 void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
                    const float* depths, const int32_t* radii, const int64_t* tiles_touched,
                    const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
