@@ -146,9 +146,11 @@ def rasterize(
         - Negative scales are used squared (their sign is ignored); opacities above
           1 saturate at alpha 0.99, those whose alpha falls below 1/255 (including
           negative ones) are skipped.
-        - NaN or infinite opacities, colors, features or background: ValueError; for
-          CUDA tensors checked on the device (reported with the intersection count),
-          so that validation adds no host sync to a call.
+        - NaN or infinite opacities, colors, features or background: ValueError,
+          checked by the native stages on the way rather than in a pass of their own
+          (on the CPU while the blend packs its records; for CUDA tensors on the
+          device, reported with the intersection count, so that validation adds no
+          host sync to a call).
         - viewmat's rotation block is not checked for orthonormality: a scaled one
           renders the correspondingly scaled scene (gs3lam's SLAM only passes rigid ones).
 
