@@ -88,13 +88,17 @@ PYBIND11_MODULE(_C, m) {
       "bin_gaussians_cpu",
       [](int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths, Ptr radii,
          Ptr tiles_touched, Ptr tile_sets, int width, int height, int64_t n_isect, Ptr sorted_ids,
-         Ptr tile_starts, int num_threads) {
+         Ptr tile_starts, Ptr colors, Ptr features, int n_features, Ptr packed, int num_threads) {
         const gs3lam::TileBins out{as<int32_t>(sorted_ids), as<int64_t>(tile_starts)};
-        gs3lam::cpu::bin_gaussians(n, as<const float>(means2d), as<const float>(conics),
-                                   as<const float>(opacities), as<const float>(depths),
-                                   as<const int32_t>(radii), as<const int64_t>(tiles_touched),
-                                   as<const gs3lam::TileSet>(tile_sets),
-                                   image_only_camera(width, height), n_isect, out, num_threads);
+        // packed = 0: nothing to pack meanwhile.
+        const gs3lam::BlendInputs in = blend_inputs(means2d, conics, depths, radii, opacities,
+                                                    colors, features, n_features, 0, 0, 0);
+        const gs3lam::cpu::PackJob job{&in, as<float>(packed)};
+        return gs3lam::cpu::bin_gaussians(
+            n, as<const float>(means2d), as<const float>(conics), as<const float>(opacities),
+            as<const float>(depths), as<const int32_t>(radii), as<const int64_t>(tiles_touched),
+            as<const gs3lam::TileSet>(tile_sets), image_only_camera(width, height), n_isect, out,
+            packed != 0 ? &job : nullptr, num_threads);
       },
       nogil);
 
@@ -106,8 +110,8 @@ PYBIND11_MODULE(_C, m) {
       "blend_forward_cpu",
       [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
-         Ptr tile_starts, Ptr packed, Ptr out_color, Ptr out_features, Ptr out_depth,
-         Ptr out_transmittance, Ptr out_n_contrib, int num_threads) {
+         Ptr tile_starts, Ptr packed, bool packed_by_binning, Ptr out_color, Ptr out_features,
+         Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib, int num_threads) {
         const gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
@@ -115,7 +119,7 @@ PYBIND11_MODULE(_C, m) {
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
         return gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in,
-                                          as<float>(packed), out, num_threads);
+                                          as<float>(packed), packed_by_binning, out, num_threads);
       },
       nogil);
 

@@ -7,6 +7,7 @@
 #include "bits.h"
 #include "parallel.h"
 #include "stages.h"
+#include "tile_walk.h"
 
 namespace gs3lam::cpu {
 
@@ -70,21 +71,32 @@ void for_each_tile_in(const Camera& cam, const TileSet& set, Fn&& fn) {
 // stage 50 % slower). Threads own contiguous chunks of the depth order (static
 // schedule) and write after lower threads, so the result does not depend on
 // timing.
-void bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
-                   const float* depths, const int32_t* radii, const int64_t* tiles_touched,
-                   const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
-                   const TileBins& out, int num_threads) {
+int32_t bin_gaussians(int64_t n, const float* means2d, const float* conics, const float* opacities,
+                      const float* depths, const int32_t* radii, const int64_t* tiles_touched,
+                      const TileSet* tile_sets, const Camera& cam, int64_t n_isect,
+                      const TileBins& out, const PackJob* pack, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   std::vector<int32_t> order(static_cast<size_t>(n));
-  int64_t m = 0;
-  for (int64_t i = 0; i < n; ++i) {  // branch-free: visibility is random in index order
-    order[m] = static_cast<int32_t>(i);
-    m += radii[i] > 0;
-  }
-  sort_by_depth(order.data(), m, depths);
   // The Gaussian of depth rank r owns entries [first[r], first[r + 1]) of `tiles`.
-  std::vector<int64_t> first(static_cast<size_t>(m) + 1, 0);
-  for (int64_t r = 0; r < m; ++r) first[r + 1] = first[r] + tiles_touched[order[r]];
+  std::vector<int64_t> first;
+  int64_t m = 0;
+  int32_t status = 0;
+  // One thread sorts by depth (a parallel sort was slower); the others pack
+  // the blend's records meanwhile, and the sorting thread joins them after.
+#pragma omp parallel num_threads(pack != nullptr ? num_threads : 1)
+  {
+#pragma omp single nowait
+    {
+      for (int64_t i = 0; i < n; ++i) {  // branch-free: visibility is random in index order
+        order[m] = static_cast<int32_t>(i);
+        m += radii[i] > 0;
+      }
+      sort_by_depth(order.data(), m, depths);
+      first.assign(static_cast<size_t>(m) + 1, 0);
+      for (int64_t r = 0; r < m; ++r) first[r + 1] = first[r] + tiles_touched[order[r]];
+    }
+    if (pack != nullptr) PackedGaussians::pack_shared(*pack->in, n, pack->buffer, status);
+  }
   if (first[m] != n_isect) throw std::runtime_error("bin_gaussians: intersection count mismatch");
   std::vector<int32_t> tiles(static_cast<size_t>(n_isect));
   std::vector<int64_t> counts(static_cast<size_t>(num_threads) * n_tiles, 0);
@@ -137,6 +149,7 @@ void bin_gaussians(int64_t n, const float* means2d, const float* conics, const f
       for (int64_t e = first[r]; e < first[r + 1]; ++e)
         out.sorted_ids[cursor[tiles[e]]++] = order[r];
   }
+  return status;
 }
 
 }  // namespace gs3lam::cpu

@@ -92,10 +92,11 @@ int64_t blend_record_floats(int64_t n, int n_features) {
 }
 
 int32_t blend_forward(const Camera& cam, int64_t n, const BlendInputs& in, float* packed_buffer,
-                      const BlendOutputs& out, int num_threads) {
+                      bool packed_by_binning, const BlendOutputs& out, int num_threads) {
   const int64_t n_tiles = static_cast<int64_t>(cam.tiles_x()) * cam.tiles_y();
   int32_t status = all_finite(in.background, 3) ? 0 : kBadBackground;
-  const PackedGaussians packed = PackedGaussians::pack(in, n, packed_buffer, num_threads, status);
+  if (!packed_by_binning) PackedGaussians::pack(in, n, packed_buffer, num_threads, status);
+  const PackedGaussians packed(in, packed_buffer);
 #pragma omp parallel num_threads(num_threads)
   {
     ForwardScratch scratch;

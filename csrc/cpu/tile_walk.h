@@ -195,20 +195,26 @@ class PackedGaussians {
   // Packs the records of the n Gaussians into `buffer`. Checks on the way that
   // every Gaussian's opacity, colour and features are finite: status gets the
   // InputStatus bits of those that are not.
-  static PackedGaussians pack(const BlendInputs& in, int64_t n, float* buffer, int num_threads,
-                              int32_t& status) {
-    PackedGaussians packed(in, buffer);
+  static void pack(const BlendInputs& in, int64_t n, float* buffer, int num_threads,
+                   int32_t& status) {
+#pragma omp parallel num_threads(num_threads)
+    pack_shared(in, n, buffer, status);
+  }
+  // The same, shared by the threads of the enclosing parallel region, every one
+  // of which must call it; status is complete after the region's next barrier.
+  // Dynamic runs, so that a thread that came late (binning sorts on one thread
+  // meanwhile) still gets an even share.
+  static void pack_shared(const BlendInputs& in, int64_t n, float* buffer, int32_t& status) {
+    const PackedGaussians packed(in, buffer);
     const int C = in.n_features;
-    float* const data = packed.data_;
-    const int stride = packed.stride_;
     int32_t bad = 0;
-#pragma omp parallel for schedule(static) num_threads(num_threads) reduction(| : bad)
+#pragma omp for schedule(dynamic, 1024) nowait
     for (int64_t g = 0; g < n; ++g) {
       if (!all_finite(in.opacities + g, 1)) bad |= kBadOpacities;
       if (!all_finite(in.colors + 3 * g, 3)) bad |= kBadColors;
       if (C > 0 && !all_finite(in.features + static_cast<int64_t>(C) * g, C)) bad |= kBadFeatures;
       if (in.radii[g] <= 0) continue;  // culled: in no tile list, never read
-      float* r = data + g * stride;
+      float* r = packed.data_ + g * packed.stride_;
       r[0] = in.means2d[2 * g];
       r[1] = in.means2d[2 * g + 1];
       for (int c = 0; c < 3; ++c) r[2 + c] = in.conics[3 * g + c];
@@ -221,8 +227,10 @@ class PackedGaussians {
       const float* f = in.features + static_cast<int64_t>(C) * g;
       for (int c = 0; c < C; ++c) r[kChannels + 4 + c] = f[c];
     }
-    status |= bad;
-    return packed;
+    if (bad != 0) {
+#pragma omp atomic
+      status |= bad;
+    }
   }
   const float* record(int32_t g) const { return data_ + static_cast<int64_t>(g) * stride_; }
   void prefetch(int32_t g) const { prefetch_lines(record(g), stride_); }

@@ -30,7 +30,7 @@ class RasterizeGaussians(torch.autograd.Function):
         cam: stages.Camera,
     ) -> tuple[torch.Tensor, ...]:
         proj = stages.project(means, quats, scales, opacities, cam, (colors, features, background))
-        bins = stages.bin_gaussians(proj, cam)
+        bins = stages.bin_gaussians(proj, cam, (colors, features))
         blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
         ctx.cam = cam
         ctx.proj = proj

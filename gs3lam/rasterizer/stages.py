@@ -9,7 +9,7 @@ validated, contiguous float32 tensors on one device (see ``api.py``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -46,6 +46,8 @@ class Projection:
 class TileBins:
     sorted_ids: torch.Tensor  # [n_isect] int32, front to back within each tile
     tile_starts: torch.Tensor  # [n_tiles + 1] int64
+    # CPU only: the blend's packed records, when binning packed them (see bin_gaussians).
+    packed: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,14 @@ def num_tiles(width: int, height: int) -> int:
     return ((width + t - 1) // t) * ((height + t - 1) // t)
 
 
-def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
+def bin_gaussians(
+    proj: Projection,
+    cam: Camera,
+    appearance: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> TileBins:
+    """appearance: (colors, features) of the blend to come. On the CPU, binning then
+    packs the blend's records on the threads its depth sort leaves idle, and checks
+    them for non-finite values on the way (ValueError)."""
     if proj.means2d.is_cuda:
         return _bin_gaussians_cuda(proj, cam)
     n_isect = int(proj.tiles_touched.sum())
@@ -129,12 +138,20 @@ def bin_gaussians(proj: Projection, cam: Camera) -> TileBins:
         sorted_ids=torch.empty(n_isect, dtype=torch.int32, **kw),
         tile_starts=torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, **kw),
     )
-    native().bin_gaussians_cpu(
-        proj.means2d.shape[0], _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
+    n = proj.means2d.shape[0]
+    colors, features = appearance if appearance is not None else (None, None)
+    c = 0 if features is None else features.shape[1]
+    packed = None
+    if appearance is not None:
+        packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
+    status = native().bin_gaussians_cpu(
+        n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
         _ptr(proj.depths), _ptr(proj.radii), _ptr(proj.tiles_touched), _ptr(proj.tile_sets),
-        cam.width, cam.height, n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _threads(),
+        cam.width, cam.height, n_isect, _ptr(bins.sorted_ids), _ptr(bins.tile_starts),
+        _ptr(colors), _ptr(features), c, _ptr(packed), _threads(),
     )  # fmt: skip
-    return bins
+    raise_for_input_status(status)
+    return replace(bins, packed=packed)
 
 
 # Bits of the input status (csrc/core/stage_io.h InputStatus) that the CUDA projection
@@ -199,11 +216,11 @@ def blend(
     h, w, c = cam.height, cam.width, features.shape[1]
     kw = {"device": colors.device}
     n = colors.shape[0]
-    packed = None
-    if not colors.is_cuda:
+    packed = bins.packed
+    if not colors.is_cuda and packed is None:
         packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
     size = (w, h) if colors.is_cuda else (w, h, n)
-    records = () if packed is None else (_ptr(packed),)
+    records = () if colors.is_cuda else (_ptr(packed), bins.packed is not None)
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),

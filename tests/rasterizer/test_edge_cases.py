@@ -442,3 +442,22 @@ def test_non_finite_gaussians_are_culled():
     g = gradients(broken, native, torch.float32, random_upstream(scene, 15))
     for k in DIFF_INPUTS:
         assert bool(torch.isfinite(g[k]).all()), k
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_records_packed_by_binning_or_by_the_blend_blend_alike(threads, restore_threads):
+    """rasterize() has binning pack the blend's records while it sorts (CPU); a blend
+    after binning without them packs them itself. Both must give the same outputs."""
+    torch.set_num_threads(threads)
+    scene = random_scene(3000, seed=21, width=70, height=50)
+    cam = stages.Camera(scene.viewmat, scene.K, scene.width, scene.height, scene.near, scene.far)
+    proj = stages.project(scene.means, scene.quats, scene.scales, scene.opacities, cam)
+    appearance = (scene.colors.float(), scene.features.float())
+    outs = []
+    for given in (appearance, None):
+        bins = stages.bin_gaussians(proj, cam, given)
+        assert (bins.packed is not None) == (given is not None)
+        outs.append(stages.blend(proj, bins, scene.opacities, *appearance, scene.background, cam))
+    assert float(outs[0].transmittance.min()) < 0.5  # the Gaussians do cover pixels
+    for k in ("color", "features", "depth", "transmittance", "n_contrib"):
+        assert torch.equal(getattr(outs[0], k), getattr(outs[1], k)), k
