@@ -148,9 +148,9 @@ def rasterize(
           negative ones) are skipped.
         - NaN or infinite opacities, colors, features or background: ValueError,
           checked by the native stages on the way rather than in a pass of their own
-          (on the CPU while the blend packs its records; for CUDA tensors on the
-          device, reported with the intersection count, so that validation adds no
-          host sync to a call).
+          (on the CPU while binning packs the blend's records, the background in the
+          blend; for CUDA tensors on the device, reported with the intersection count,
+          so that validation adds no host sync to a call).
         - viewmat's rotation block is not checked for orthonormality: a scaled one
           renders the correspondingly scaled scene (gs3lam's SLAM only passes rigid ones).
 
@@ -176,7 +176,8 @@ def rasterize(
         (torch.Size([48, 64, 3]), torch.Size([48, 64, 1]), torch.Size([100]))
     """
     # Opacities, colours, features and background are checked for non-finite values on
-    # the way by the native stages (stages.blend on the CPU, the projection on CUDA).
+    # the way by the native stages (stages.bin_gaussians and stages.blend on the CPU, the
+    # projection on CUDA).
     x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
                      features, background, near, far, check_values=False)  # fmt: skip
     if x.viewmat.is_cuda:

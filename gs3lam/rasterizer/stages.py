@@ -237,7 +237,7 @@ def blend(
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
         _ptr(out.n_contrib),
     )  # fmt: skip
-    if status:  # the CPU checks opacities, colours, features and background while packing
+    if status:  # the CPU checks the background, and the rest when it packs (see bin_gaussians)
         raise_for_input_status(status)
     return out
 
