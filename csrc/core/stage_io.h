@@ -14,7 +14,8 @@
 namespace gs3lam {
 
 // Bits of the input status the forward stages report (CUDA: the projection;
-// CPU: the blend's packing), mirrored by INPUT_STATUS_ERRORS in stages.py.
+// CPU: the packing of the blend's records, in binning or the blend, and the
+// blend for the background), mirrored by INPUT_STATUS_ERRORS in stages.py.
 enum InputStatus : int32_t {
   kBadViewmat = 1,    // non-finite, or last row not [0, 0, 0, 1]
   kBadK = 2,          // non-finite, or not [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], fx, fy > 0

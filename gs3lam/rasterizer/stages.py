@@ -155,7 +155,7 @@ def bin_gaussians(
 
 
 # Bits of the input status (csrc/core/stage_io.h InputStatus) that the CUDA projection
-# and the CPU blend report.
+# and the CPU binning and blend report.
 INPUT_STATUS_ERRORS = {
     1: "viewmat has non-finite entries or its last row is not [0, 0, 0, 1]",
     2: "K must be a finite pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
