@@ -8,8 +8,8 @@ data:
   # 0-49 at 320x240 on a CPU: ATE 0.357 cm (unregistered: 0.472), depth L1 1.11 cm (1.42),
   # PSNR 34.0 dB (30.3; against the registered colour). Frames 0-149, where the images blur:
   # ATE 1.84 cm (1.99), PSNR 26.4 dB (24.1), though frames 0-99 alone drift more (1.23 cm
-  # against 0.88). At 640x480 on one H100: frames 0-49 ATE 0.369 cm (0.46), PSNR 31.2 dB,
-  # depth L1 1.13 cm, 0.62 s per frame; frames 0-299 ATE 3.86 cm (2.41).
+  # against 0.88). At 640x480 on one H100, frames 0-49: ATE 0.367-0.371 cm in three runs
+  # (0.46), PSNR 31.2 dB, depth L1 1.13 cm, 0.62 s per frame; frames 0-299: 3.86 cm (2.41).
   color_intrinsics: [525, 525, 320, 240]
 tracking:
   iterations: 200
