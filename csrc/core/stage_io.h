@@ -100,6 +100,9 @@ struct BlendInputs {
   const float* background;  // [3]
   const int32_t* sorted_ids;
   const int64_t* tile_starts;
+  // CUDA: [n_tiles], the order the blend kernels take the tiles in (longest
+  // lists first); null = row-major. The CPU schedules its own tiles.
+  const int32_t* tile_order = nullptr;
 };
 
 struct BlendOutputs {

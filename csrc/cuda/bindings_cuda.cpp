@@ -85,7 +85,7 @@ void bind_cuda(py::module_& m) {
       "bin_gaussians_cuda",
       [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
          Ptr radii, Ptr offsets, int width, int height, int64_t n_isect, Ptr keys, Ptr keys_sorted,
-         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts) {
+         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr tile_order) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
         const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
@@ -98,6 +98,7 @@ void bind_cuda(py::module_& m) {
                       s);
         cu::tile_starts(n_isect, width, height, as<const uint64_t>(keys_sorted),
                         as<int64_t>(tile_starts), s);
+        cu::order_tiles(width, height, as<const int64_t>(tile_starts), as<int32_t>(tile_order), s);
       },
       nogil);
 
@@ -105,16 +106,17 @@ void bind_cuda(py::module_& m) {
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr out_color, Ptr out_features, Ptr out_depth,
+         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr out_color, Ptr out_features, Ptr out_depth,
          Ptr out_transmittance, Ptr out_n_contrib) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
-        cu::blend_forward(width, height,
-                          blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
-                                       n_features, background, sorted_ids, tile_starts),
-                          out, as_stream(stream));
+        gs3lam::BlendInputs in = blend_inputs(means2d, conics, depths, radii, opacities, colors,
+                                              features, n_features, background, sorted_ids,
+                                              tile_starts);
+        in.tile_order = as<const int32_t>(tile_order);
+        cu::blend_forward(width, height, in, out, as_stream(stream));
       },
       nogil);
 
@@ -122,7 +124,7 @@ void bind_cuda(py::module_& m) {
       "blend_backward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr transmittance, Ptr n_contrib, Ptr up_color,
+         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr transmittance, Ptr n_contrib, Ptr up_color,
          Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
          Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
@@ -132,11 +134,12 @@ void bind_cuda(py::module_& m) {
                                               as<float>(d_depths),     as<float>(d_opacities),
                                               as<float>(d_colors),     as<float>(d_features),
                                               as<float>(d_background), geometry_only};
-        cu::blend_backward(width, height,
-                           blend_inputs(means2d, conics, depths, radii, opacities, colors, features,
-                                        n_features, background, sorted_ids, tile_starts),
-                           as<const float>(transmittance), as<const int32_t>(n_contrib), up, out,
-                           as_stream(stream));
+        gs3lam::BlendInputs in = blend_inputs(means2d, conics, depths, radii, opacities, colors,
+                                              features, n_features, background, sorted_ids,
+                                              tile_starts);
+        in.tile_order = as<const int32_t>(tile_order);
+        cu::blend_backward(width, height, in, as<const float>(transmittance),
+                           as<const int32_t>(n_contrib), up, out, as_stream(stream));
       },
       nogil);
 

@@ -14,7 +14,7 @@ __global__ void __launch_bounds__(kBlockPixels)
                          int f_count, bool write_base) {
   constexpr int kBatch = batch_size<NC>();
   __shared__ Batch<NC> batch;
-  const PixelOfTile pix = pixel_of_block(width, height);
+  const PixelOfTile pix = pixel_of_block(width, height, in.tile_order);
   const int64_t start = in.tile_starts[pix.tile], end = in.tile_starts[pix.tile + 1];
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
 
@@ -32,12 +32,12 @@ __global__ void __launch_bounds__(kBlockPixels)
     if (threadIdx.x < count)
       stage_gaussian<NC>(in, first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
     __syncthreads();
+    const int32_t base = static_cast<int32_t>(first - start);
     for (int k = 0; k < count && !done; ++k) {
-      const float2 xy = batch.xy[k];
-      const float3 cn = batch.conic[k];
-      const float alpha = gaussian_alpha(batch.opacity[k], gaussian_power(Sym2{cn.x, cn.y, cn.z},
-                                                                          px - xy.x, py - xy.y))
-                              .alpha;
+      const float4 g = batch.geom[k];
+      const float2 g2 = batch.geom2[k];
+      const float alpha =
+          gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
       if (alpha == 0.0f) continue;
       const float next_T = T * (1.0f - alpha);
       if (next_T < kTransmittanceMin) {
@@ -46,9 +46,15 @@ __global__ void __launch_bounds__(kBlockPixels)
       }
       const float w = alpha * T;
 #pragma unroll
-      for (int c = 0; c < 4 + NC; ++c) acc[c] += w * batch.ch[k][c];
+      for (int q = 0; q < Batch<NC>::kVecs; ++q) {
+        const float4 v = batch.ch[k][q];
+        acc[4 * q] += w * v.x;
+        acc[4 * q + 1] += w * v.y;
+        acc[4 * q + 2] += w * v.z;
+        acc[4 * q + 3] += w * v.w;
+      }
       T = next_T;
-      last = static_cast<int32_t>(first + k - start + 1);
+      last = base + k + 1;
     }
   }
   if (!pix.inside) return;

@@ -34,7 +34,7 @@ __global__ void __launch_bounds__(kBlockPixels)
   __shared__ Batch<NC, kBatch> batch;
   __shared__ float sums[kBatch][kGrads];
   __shared__ int max_last;
-  const PixelOfTile pix = pixel_of_block(width, height);
+  const PixelOfTile pix = pixel_of_block(width, height, in.tile_order);
   const int64_t start = in.tile_starts[pix.tile];
   const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
@@ -88,11 +88,11 @@ __global__ void __launch_bounds__(kBlockPixels)
     }
     __syncthreads();
     for (int k = count - 1; k >= 0; --k) {
-      const float2 xy = batch.xy[k];
-      const float3 cn = batch.conic[k];
-      const Sym2 conic{cn.x, cn.y, cn.z};
-      const float opacity = batch.opacity[k];
-      const float dx = px - xy.x, dy = py - xy.y;
+      const float4 geom = batch.geom[k];
+      const float2 geom2 = batch.geom2[k];
+      const Sym2 conic{geom.z, geom.w, geom2.x};
+      const float opacity = geom2.y;
+      const float dx = px - geom.x, dy = py - geom.y;
       AlphaSample s{0.0f, 0.0f};
       if (first + k < last) s = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
       const bool contributes = s.alpha > 0.0f;
@@ -107,7 +107,13 @@ __global__ void __launch_bounds__(kBlockPixels)
         const float w = s.alpha * T;
         float vals_dot_g = 0.0f;
 #pragma unroll
-        for (int c = 0; c < kCh; ++c) vals_dot_g += batch.ch[k][c] * g[c];
+        for (int q = 0; q < kCh / 4; ++q) {
+          const float4 v = batch.ch[k][q];
+          vals_dot_g += v.x * g[4 * q];
+          vals_dot_g += v.y * g[4 * q + 1];
+          vals_dot_g += v.z * g[4 * q + 2];
+          vals_dot_g += v.w * g[4 * q + 3];
+        }
         const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final / one_minus;
         behind = s.alpha * vals_dot_g + one_minus * behind;
         const AlphaGradient ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);

@@ -31,15 +31,17 @@ constexpr int backward_batch_size() {
   return batch_size<NC>() / 2;
 }
 
-// One batch in shared memory; ch[k] = color (3), depth (1), features (NC).
+// One batch in shared memory, laid out for 128-bit broadcast loads: the
+// alpha test reads geom and geom2, a contribution the channel vectors.
 template <int NC, int Size = batch_size<NC>()>
 struct Batch {
   static constexpr int kSize = Size;
+  static constexpr int kVecs = (4 + NC) / 4;  // colour (3), depth (1), features (NC)
+  static_assert((4 + NC) % 4 == 0, "channel counts are compiled in multiples of 4");
+  float4 geom[kSize];       // mean2d x, y, conic a, b
+  float2 geom2[kSize];      // conic c, opacity
+  float4 ch[kSize][kVecs];  // channel c of entry k: component c % 4 of ch[k][c / 4]
   int32_t id[kSize];
-  float2 xy[kSize];
-  float3 conic[kSize];
-  float opacity[kSize];
-  float ch[kSize][4 + NC];
 };
 
 struct PixelOfTile {
@@ -48,10 +50,12 @@ struct PixelOfTile {
   bool inside;
 };
 
-__device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height) {
+// Block b renders tile tile_order[b] (row-major when null).
+__device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
+                                                      const int32_t* tile_order) {
   const int tiles_x = (width + kTileSize - 1) / kTileSize;
   PixelOfTile p;
-  p.tile = blockIdx.x;
+  p.tile = tile_order != nullptr ? tile_order[blockIdx.x] : blockIdx.x;
   p.px = static_cast<int>(p.tile % tiles_x) * kTileSize + threadIdx.x % kTileSize;
   p.py = static_cast<int>(p.tile / tiles_x) * kTileSize + threadIdx.x / kTileSize;
   p.inside = p.px < width && p.py < height;
@@ -65,16 +69,19 @@ __device__ __forceinline__ void stage_gaussian(const BlendInputs& in, int64_t en
                                                int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
   b.id[t] = g;
-  b.xy[t] = make_float2(in.means2d[2 * g], in.means2d[2 * g + 1]);
-  b.conic[t] = make_float3(in.conics[3 * g], in.conics[3 * g + 1], in.conics[3 * g + 2]);
-  b.opacity[t] = in.opacities[g];
-  b.ch[t][0] = in.colors[3 * g];
-  b.ch[t][1] = in.colors[3 * g + 1];
-  b.ch[t][2] = in.colors[3 * g + 2];
-  b.ch[t][3] = in.depths[g];
+  b.geom[t] = make_float4(in.means2d[2 * g], in.means2d[2 * g + 1], in.conics[3 * g],
+                          in.conics[3 * g + 1]);
+  b.geom2[t] = make_float2(in.conics[3 * g + 2], in.opacities[g]);
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g + f_offset;
+  b.ch[t][0] = make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2],
+                           in.depths[g]);
+  // Four features per store, so that few loaded values are live at once.
 #pragma unroll
-  for (int c = 0; c < NC; ++c) b.ch[t][4 + c] = c < f_count ? f[c] : 0.0f;
+  for (int q = 1; q < Batch<NC, Size>::kVecs; ++q) {
+    const int c = 4 * (q - 1);
+    b.ch[t][q] = make_float4(c < f_count ? f[c] : 0.0f, c + 1 < f_count ? f[c + 1] : 0.0f,
+                             c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
+  }
 }
 
 // Calls fn(std::integral_constant<int, NC>) for the smallest compiled NC >= c.

@@ -64,6 +64,12 @@ void sort_keys(int64_t n_isect, int width, int height, const uint64_t* keys_in, 
 void tile_starts(int64_t n_isect, int width, int height, const uint64_t* sorted_keys,
                  int64_t* tile_starts, cudaStream_t stream);
 
+// tile_order [n_tiles]: the tiles by decreasing list length, the order the
+// blend kernels take them in, so that the longest tiles start first and the
+// kernels do not end on one long tile started late.
+void order_tiles(int width, int height, const int64_t* tile_starts, int32_t* tile_order,
+                 cudaStream_t stream);
+
 void blend_forward(int width, int height, const BlendInputs& in, const BlendOutputs& out,
                    cudaStream_t stream);
 

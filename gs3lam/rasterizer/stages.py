@@ -48,6 +48,9 @@ class TileBins:
     tile_starts: torch.Tensor  # [n_tiles + 1] int64
     # CPU only: the blend's packed records, when binning packed them (see bin_gaussians).
     packed: torch.Tensor | None = None
+    # CUDA only: [n_tiles] int32, the tiles longest list first, the order the blend
+    # kernels take them in (so that they do not end on a long tile started last).
+    tile_order: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -194,14 +197,16 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     keys = torch.empty(2, n_isect, dtype=torch.int64, device=dev)
     ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
     sort_temp = torch.empty(max(1, sort_temp_bytes), dtype=torch.uint8, device=dev)
-    starts = torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, device=dev)
+    tiles = num_tiles(cam.width, cam.height)
+    starts = torch.empty(tiles + 1, dtype=torch.int64, device=dev)
+    order = torch.empty(tiles, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
         _ptr(proj.depths), _ptr(proj.radii), _ptr(offsets), cam.width, cam.height, n_isect,
         _ptr(keys[0]), _ptr(keys[1]), _ptr(ids[0]), _ptr(ids[1]), _ptr(sort_temp),
-        sort_temp_bytes, _ptr(starts),
+        sort_temp_bytes, _ptr(starts), _ptr(order),
     )  # fmt: skip
-    return TileBins(sorted_ids=ids[1], tile_starts=starts)
+    return TileBins(sorted_ids=ids[1], tile_starts=starts, tile_order=order)
 
 
 def blend(
@@ -220,7 +225,9 @@ def blend(
     if not colors.is_cuda and packed is None:
         packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
     size = (w, h) if colors.is_cuda else (w, h, n)
-    records = () if colors.is_cuda else (_ptr(packed), bins.packed is not None)
+    records = (
+        (_ptr(bins.tile_order),) if colors.is_cuda else (_ptr(packed), bins.packed is not None)
+    )
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),
@@ -294,7 +301,7 @@ def blend_backward(
     appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
     out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
-    records = () if colors.is_cuda else (_ptr(packed),)
+    records = (_ptr(bins.tile_order),) if colors.is_cuda else (_ptr(packed),)
     _launch(
         "blend_backward", colors,
         *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),

@@ -176,6 +176,24 @@ def test_forward_is_deterministic():
         assert torch.equal(getattr(a, k), getattr(b, k)), k
 
 
+def test_tile_order_is_a_permutation_longest_lists_first():
+    from gs3lam.bench.boxroom import make_boxroom
+    from gs3lam.rasterizer import stages
+
+    w, h = 320, 240
+    s = make_boxroom(20_000, w, h, device=torch.device("cuda"))
+    cam = stages.Camera(s.viewmat, s.K, w, h, 0.01, 1e10)
+    proj = stages.project(s.means, s.quats, s.scales, s.opacities, cam)
+    bins = stages.bin_gaussians(proj, cam)
+    order = bins.tile_order.long().cpu()
+    assert torch.equal(order.sort().values, torch.arange(stages.num_tiles(w, h)))
+    lengths = (bins.tile_starts[1:] - bins.tile_starts[:-1]).cpu()[order]
+    assert lengths.max() > 2 * lengths.float().mean()  # a scene where the order matters
+    # Counting-sort buckets are longest / 1023 wide: a later tile is never longer by more.
+    later_longest = lengths.flip(0).cummax(0).values.flip(0)
+    assert (later_longest - lengths).max() <= lengths.max() // 1023 + 1
+
+
 def test_non_default_stream():
     scene = random_scene(400, seed=3, isotropic=False)
     ref = render(scene, cuda_native)
