@@ -1,5 +1,5 @@
-// Assignment of projected Gaussians to 16 x 16 pixel tiles and the sort key
-// that orders each tile's list front to back.
+// Assignment of projected Gaussians to 16 x 16 pixel tiles, and the depth
+// key that orders each tile's list front to back.
 #pragma once
 
 #include "camera.h"
@@ -173,11 +173,6 @@ GS3LAM_HD uint32_t depth_key_bits(float depth) {
   } bits;
   bits.f = depth;
   return bits.u;
-}
-
-// 64-bit sort key: tile id in the high word, depth bits in the low word.
-GS3LAM_HD uint64_t tile_depth_key(uint32_t tile_id, float depth) {
-  return (static_cast<uint64_t>(tile_id) << 32) | depth_key_bits(depth);
 }
 
 }  // namespace gs3lam

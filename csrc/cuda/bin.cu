@@ -1,16 +1,26 @@
 #include <cub/block/block_scan.cuh>
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
+#include <thrust/iterator/permutation_iterator.h>
+
+#include <type_traits>
 
 #include "../core/bin.h"
 #include "check.cuh"
 #include "stages.h"
+
+// Binning in two sorts, as on the CPU: the Gaussians by depth once (N keys of
+// 32 bits, before the host sync), then the tile entries, emitted in that
+// order, by tile id alone with a stable sort (16-bit keys for up to 65,535
+// tiles). Each tile's list is then front to back, equal depths in Gaussian
+// order, without sorting n_isect 64-bit keys.
 
 namespace gs3lam::cuda {
 
 namespace {
 
 constexpr int kThreads = 256;
+constexpr uint32_t kCulledKey = 0xffffffffu;  // after every depth: no tiles anyway
 
 __device__ Camera image_camera(int width, int height) {
   Camera cam{};
@@ -19,33 +29,45 @@ __device__ Camera image_camera(int width, int height) {
   return cam;
 }
 
-// Gaussian i writes its entries at [offsets[i - 1], offsets[i]) in tile
-// order, so equal keys stay in Gaussian order through the stable sort.
-__global__ void emit_keys_kernel(int64_t n, FootprintInputs in, const int64_t* offsets, int width,
-                                 int height, uint64_t* keys, int32_t* ids) {
+__global__ void depth_keys_kernel(int64_t n, const float* depths, const int64_t* tiles_touched,
+                                  uint32_t* keys, int32_t* ids) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i >= n || in.radii[i] <= 0) return;
+  if (i >= n) return;
+  keys[i] = tiles_touched[i] > 0 ? depth_key_bits(depths[i]) : kCulledKey;
+  ids[i] = static_cast<int32_t>(i);
+}
+
+// The Gaussian at depth rank j writes its entries at [offsets[j - 1],
+// offsets[j]), so the entries are in depth order before the tile sort.
+template <typename Key>
+__global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t* depth_order,
+                                    const int64_t* offsets, int width, int height, Key* keys,
+                                    int32_t* ids) {
+  const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (j >= n) return;
+  const int32_t i = depth_order[j];
+  if (in.radii[i] <= 0) return;
   const Camera cam = image_camera(width, height);
   const Sym2 conic{in.conics[3 * i], in.conics[3 * i + 1], in.conics[3 * i + 2]};
   const Footprint f = footprint(cam, Vec2{in.means2d[2 * i], in.means2d[2 * i + 1]}, conic,
                                 in.opacities[i], in.radii[i]);
-  // The projection counted the same tiles, so they end exactly at offsets[i].
-  int64_t at = i == 0 ? 0 : offsets[i - 1];
-  const float depth = in.depths[i];
+  // The projection counted the same tiles, so they end exactly at offsets[j].
+  int64_t at = j == 0 ? 0 : offsets[j - 1];
   for_each_tile(cam, f, [&](int tile) {
-    keys[at] = tile_depth_key(static_cast<uint32_t>(tile), depth);
-    ids[at] = static_cast<int32_t>(i);
+    keys[at] = static_cast<Key>(tile);
+    ids[at] = i;
     ++at;
   });
 }
 
 // Entry i opens every tile between the previous entry's tile and its own.
-__global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const uint64_t* keys,
+template <typename Key>
+__global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const Key* tiles,
                                    int64_t* starts) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n_isect) return;
-  const int64_t tile = static_cast<int64_t>(keys[i] >> 32);
-  const int64_t prev = i == 0 ? -1 : static_cast<int64_t>(keys[i - 1] >> 32);
+  const int64_t tile = tiles[i];
+  const int64_t prev = i == 0 ? -1 : static_cast<int64_t>(tiles[i - 1]);
   for (int64_t t = prev + 1; t <= tile; ++t) starts[t] = i;
   if (i == n_isect - 1)
     for (int64_t t = tile + 1; t <= n_tiles; ++t) starts[t] = n_isect;
@@ -90,66 +112,92 @@ int64_t tile_count(int width, int height) {
          ((height + kTileSize - 1) / kTileSize);
 }
 
-}  // namespace
-
-size_t scan_temp_bytes(int64_t n) {
-  size_t bytes = 0;
-  cub::DeviceScan::InclusiveSum(nullptr, bytes, static_cast<const int64_t*>(nullptr),
-                                static_cast<int64_t*>(nullptr), n);
-  return bytes;
+int tile_bits(int width, int height) {
+  int bits = 1;  // one at least: a sort over no bits is not a sort CUB promises
+  while ((int64_t{1} << bits) < tile_count(width, height)) ++bits;
+  return bits;
 }
 
-void scan_tiles(int64_t n, const int64_t* tiles_touched, int64_t* offsets, void* temp,
-                size_t temp_bytes, cudaStream_t stream) {
+// Calls fn(Key{}) with the narrowest key type that holds every tile id.
+template <typename Fn>
+auto with_tile_key(int width, int height, Fn&& fn) {
+  if (tile_count(width, height) <= 0xffff) return fn(uint16_t{});
+  return fn(uint32_t{});
+}
+
+// Tiles touched by the Gaussian at depth rank j.
+auto ranked_counts(const int64_t* tiles_touched, const int32_t* depth_order) {
+  return thrust::make_permutation_iterator(tiles_touched, depth_order);
+}
+
+}  // namespace
+
+size_t presort_temp_bytes(int64_t n) {
+  size_t sort_bytes = 0, scan_bytes = 0;
+  cub::DeviceRadixSort::SortPairs(nullptr, sort_bytes, static_cast<const uint32_t*>(nullptr),
+                                  static_cast<uint32_t*>(nullptr),
+                                  static_cast<const int32_t*>(nullptr),
+                                  static_cast<int32_t*>(nullptr), n);
+  cub::DeviceScan::InclusiveSum(nullptr, scan_bytes,
+                                ranked_counts(static_cast<const int64_t*>(nullptr),
+                                              static_cast<const int32_t*>(nullptr)),
+                                static_cast<int64_t*>(nullptr), n);
+  return sort_bytes > scan_bytes ? sort_bytes : scan_bytes;
+}
+
+void presort(int64_t n, const float* depths, const int64_t* tiles_touched, uint32_t* keys,
+             uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
+             void* temp, size_t temp_bytes, cudaStream_t stream) {
   if (n == 0) return;
-  cub::DeviceScan::InclusiveSum(temp, temp_bytes, tiles_touched, offsets, n, stream);
+  depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
+                                                                      keys, ids);
+  check_launch("depth keys");
+  cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0, 32,
+                                  stream);
+  check_launch("depth sort");
+  cub::DeviceScan::InclusiveSum(temp, temp_bytes, ranked_counts(tiles_touched, depth_order),
+                                offsets, n, stream);
   check_launch("prefix sum");
 }
 
-void emit_keys(int64_t n, const FootprintInputs& in, const int64_t* offsets, int width, int height,
-               uint64_t* keys, int32_t* ids, cudaStream_t stream) {
-  if (n == 0) return;
-  emit_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, in, offsets, width, height,
-                                                                     keys, ids);
-  check_launch("key emission");
+size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
+  return with_tile_key(width, height, [&](auto key) {
+    using Key = decltype(key);
+    size_t bytes = 0;
+    cub::DeviceRadixSort::SortPairs(nullptr, bytes, static_cast<const Key*>(nullptr),
+                                    static_cast<Key*>(nullptr),
+                                    static_cast<const int32_t*>(nullptr),
+                                    static_cast<int32_t*>(nullptr), n_isect, 0,
+                                    tile_bits(width, height));
+    return bytes;
+  });
 }
 
-// Depth bits (32) plus as many bits as the largest tile id needs.
-int sort_end_bit(int width, int height) {
-  int bits = 0;
-  while ((int64_t{1} << bits) < tile_count(width, height)) ++bits;
-  return 32 + bits;
-}
-
-size_t sort_temp_bytes(int64_t n_isect, int width, int height) {
-  size_t bytes = 0;
-  cub::DeviceRadixSort::SortPairs(
-      nullptr, bytes, static_cast<const uint64_t*>(nullptr), static_cast<uint64_t*>(nullptr),
-      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n_isect, 0,
-      sort_end_bit(width, height));
-  return bytes;
-}
-
-void sort_keys(int64_t n_isect, int width, int height, const uint64_t* keys_in, uint64_t* keys_out,
-               const int32_t* ids_in, int32_t* ids_out, void* temp, size_t temp_bytes,
-               cudaStream_t stream) {
-  if (n_isect == 0) return;
-  cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys_in, keys_out, ids_in, ids_out, n_isect, 0,
-                                  sort_end_bit(width, height), stream);
-  check_launch("radix sort");
-}
-
-void tile_starts(int64_t n_isect, int width, int height, const uint64_t* sorted_keys,
-                 int64_t* starts, cudaStream_t stream) {
+void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
+                 const int64_t* offsets, int width, int height, int64_t n_isect, void* keys,
+                 void* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
+                 size_t temp_bytes, int64_t* starts, cudaStream_t stream) {
   const int64_t n_tiles = tile_count(width, height);
   if (n_isect == 0) {
     cudaMemsetAsync(starts, 0, sizeof(int64_t) * (n_tiles + 1), stream);
     check_launch("tile ranges");
     return;
   }
-  tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(n_isect, n_tiles,
-                                                                             sorted_keys, starts);
-  check_launch("tile ranges");
+  with_tile_key(width, height, [&](auto key) {
+    using Key = decltype(key);
+    Key* k = static_cast<Key*>(keys);
+    Key* k_sorted = static_cast<Key*>(keys_sorted);
+    emit_entries_kernel<Key><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+        n, in, depth_order, offsets, width, height, k, ids);
+    check_launch("tile entries");
+    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, k, k_sorted, ids, ids_sorted, n_isect, 0,
+                                    tile_bits(width, height), stream);
+    check_launch("tile sort");
+    tile_starts_kernel<Key><<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
+        n_isect, n_tiles, k_sorted, starts);
+    check_launch("tile ranges");
+    return 0;
+  });
 }
 
 void order_tiles(int width, int height, const int64_t* tile_starts, int32_t* tile_order,

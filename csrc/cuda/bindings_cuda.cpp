@@ -67,36 +67,36 @@ void bind_cuda(py::module_& m) {
       },
       nogil);
 
-  m.def("scan_temp_bytes_cuda", [](int64_t n) { return cu::scan_temp_bytes(n); });
+  m.def("presort_temp_bytes_cuda", [](int64_t n) { return cu::presort_temp_bytes(n); });
   m.def(
-      "scan_tiles_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr tiles_touched, Ptr offsets, Ptr temp,
-         size_t temp_bytes) {
+      "presort_cuda",
+      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, Ptr keys,
+         Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp, size_t temp_bytes) {
         DeviceGuard guard(device);
-        cu::scan_tiles(n, as<const int64_t>(tiles_touched), as<int64_t>(offsets), as<void>(temp),
-                       temp_bytes, as_stream(stream));
+        cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched),
+                    as<uint32_t>(keys), as<uint32_t>(keys_sorted), as<int32_t>(ids),
+                    as<int32_t>(depth_order), as<int64_t>(offsets), as<void>(temp), temp_bytes,
+                    as_stream(stream));
       },
       nogil);
 
-  m.def("sort_temp_bytes_cuda", [](int64_t n_isect, int width, int height) {
-    return cu::sort_temp_bytes(n_isect, width, height);
+  m.def("tile_sort_temp_bytes_cuda", [](int64_t n_isect, int width, int height) {
+    return cu::tile_sort_temp_bytes(n_isect, width, height);
   });
   m.def(
       "bin_gaussians_cuda",
       [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
-         Ptr radii, Ptr offsets, int width, int height, int64_t n_isect, Ptr keys, Ptr keys_sorted,
-         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr tile_order) {
+         Ptr radii, Ptr depth_order, Ptr offsets, int width, int height, int64_t n_isect, Ptr keys,
+         Ptr keys_sorted, Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts,
+         Ptr tile_order) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
         const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
                                      as<const float>(opacities), as<const float>(depths),
                                      as<const int32_t>(radii)};
-        cu::emit_keys(n, fp, as<const int64_t>(offsets), width, height, as<uint64_t>(keys),
-                      as<int32_t>(ids), s);
-        cu::sort_keys(n_isect, width, height, as<const uint64_t>(keys), as<uint64_t>(keys_sorted),
-                      as<const int32_t>(ids), as<int32_t>(ids_sorted), as<void>(temp), temp_bytes,
-                      s);
-        cu::tile_starts(n_isect, width, height, as<const uint64_t>(keys_sorted),
+        cu::bin_entries(n, fp, as<const int32_t>(depth_order), as<const int64_t>(offsets), width,
+                        height, n_isect, as<void>(keys), as<void>(keys_sorted), as<int32_t>(ids),
+                        as<int32_t>(ids_sorted), as<void>(temp), temp_bytes,
                         as<int64_t>(tile_starts), s);
         cu::order_tiles(width, height, as<const int64_t>(tile_starts), as<int32_t>(tile_order), s);
       },

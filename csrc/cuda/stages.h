@@ -34,13 +34,17 @@ void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance
                      const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
                      cudaStream_t stream);
 
-// Inclusive prefix sum of tiles_touched into offsets [N]; offsets[N-1] is the
-// intersection count. temp: scratch of scan_temp_bytes(n) bytes.
-size_t scan_temp_bytes(int64_t n);
-void scan_tiles(int64_t n, const int64_t* tiles_touched, int64_t* offsets, void* temp,
-                size_t temp_bytes, cudaStream_t stream);
+// Before the host sync: the Gaussians by depth (stable, so equal depths stay
+// in index order; culled ones last) into depth_order [N], and offsets [N], the
+// inclusive prefix sum of their tiles_touched in that order: offsets[N-1] is
+// the intersection count. keys, keys_sorted, ids: [N] scratch. temp: scratch
+// of presort_temp_bytes(n) bytes.
+size_t presort_temp_bytes(int64_t n);
+void presort(int64_t n, const float* depths, const int64_t* tiles_touched, uint32_t* keys,
+             uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
+             void* temp, size_t temp_bytes, cudaStream_t stream);
 
-// What decides the tiles of a Gaussian (core/bin.h footprint) and its key.
+// What decides the tiles of a Gaussian (core/bin.h footprint).
 struct FootprintInputs {
   const float* means2d;    // [N, 2]
   const float* conics;     // [N, 3]
@@ -49,20 +53,15 @@ struct FootprintInputs {
   const int32_t* radii;    // [N]
 };
 
-// Keys (tile id << 32 | depth bits) and Gaussian ids for every intersection.
-void emit_keys(int64_t n, const FootprintInputs& in, const int64_t* offsets, int width, int height,
-               uint64_t* keys, int32_t* ids, cudaStream_t stream);
-
-// Stable radix sort of (key, id) pairs on the used bits only.
-int sort_end_bit(int width, int height);
-size_t sort_temp_bytes(int64_t n_isect, int width, int height);
-void sort_keys(int64_t n_isect, int width, int height, const uint64_t* keys_in, uint64_t* keys_out,
-               const int32_t* ids_in, int32_t* ids_out, void* temp, size_t temp_bytes,
-               cudaStream_t stream);
-
-// tile_starts [n_tiles + 1] from sorted keys.
-void tile_starts(int64_t n_isect, int width, int height, const uint64_t* sorted_keys,
-                 int64_t* tile_starts, cudaStream_t stream);
+// After it: every (tile, Gaussian) entry emitted in depth order, stably
+// sorted by tile into ids_sorted [n_isect], and tile_starts [n_tiles + 1].
+// keys, keys_sorted: n_isect tile ids each, 2 bytes per entry for up to 65,535
+// tiles, else 4. temp: scratch of tile_sort_temp_bytes() bytes.
+size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
+void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
+                 const int64_t* offsets, int width, int height, int64_t n_isect, void* keys,
+                 void* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
+                 size_t temp_bytes, int64_t* tile_starts, cudaStream_t stream);
 
 // tile_order [n_tiles]: the tiles by decreasing list length, the order the
 // blend kernels take them in, so that the longest tiles start first and the

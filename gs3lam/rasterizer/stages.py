@@ -176,34 +176,40 @@ def raise_for_input_status(status: int) -> None:
 
 
 def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
-    """Prefix sum, key emission, radix sort and tile ranges on the GPU.
+    """Depth sort, prefix sum, tile entries, tile sort and tile ranges on the GPU.
 
     The intersection count and the input status come back in one transfer:
-    the only host sync of a forward call.
+    the only host sync of a forward call. The depth sort runs before it.
     """
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
     stream = torch.cuda.current_stream(dev).cuda_stream
+    depth_keys = torch.empty(2, n, dtype=torch.int32, device=dev)  # uint32 bits
+    depth_ids = torch.empty(2, n, dtype=torch.int32, device=dev)  # iota, then the depth order
     offsets = torch.empty(n, dtype=torch.int64, device=dev)
-    scan_temp = torch.empty(max(1, c.scan_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
-    c.scan_tiles_cuda(
-        dev.index, stream, n, _ptr(proj.tiles_touched), _ptr(offsets), _ptr(scan_temp),
-        scan_temp.numel(),
+    temp = torch.empty(max(1, c.presort_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
+    c.presort_cuda(
+        dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched), _ptr(depth_keys[0]),
+        _ptr(depth_keys[1]), _ptr(depth_ids[0]), _ptr(depth_ids[1]), _ptr(offsets), _ptr(temp),
+        temp.numel(),
     )  # fmt: skip
     total = offsets[-1:] if n > 0 else offsets.new_zeros(1)
     n_isect, status = torch.cat([total, proj.input_status.to(torch.int64)]).tolist()
     raise_for_input_status(status)
-    sort_temp_bytes = c.sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
-    keys = torch.empty(2, n_isect, dtype=torch.int64, device=dev)
+    sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
+    # Tile keys: int32 storage, of which the native side uses 2 bytes an entry when
+    # the ids fit (up to 65,535 tiles).
+    keys = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
     ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
-    sort_temp = torch.empty(max(1, sort_temp_bytes), dtype=torch.uint8, device=dev)
+    if sort_temp_bytes > temp.numel():
+        temp = torch.empty(sort_temp_bytes, dtype=torch.uint8, device=dev)
     tiles = num_tiles(cam.width, cam.height)
     starts = torch.empty(tiles + 1, dtype=torch.int64, device=dev)
     order = torch.empty(tiles, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), _ptr(offsets), cam.width, cam.height, n_isect,
-        _ptr(keys[0]), _ptr(keys[1]), _ptr(ids[0]), _ptr(ids[1]), _ptr(sort_temp),
+        _ptr(proj.depths), _ptr(proj.radii), _ptr(depth_ids[1]), _ptr(offsets), cam.width,
+        cam.height, n_isect, _ptr(keys[0]), _ptr(keys[1]), _ptr(ids[0]), _ptr(ids[1]), _ptr(temp),
         sort_temp_bytes, _ptr(starts), _ptr(order),
     )  # fmt: skip
     return TileBins(sorted_ids=ids[1], tile_starts=starts, tile_order=order)
