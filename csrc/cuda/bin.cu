@@ -37,6 +37,13 @@ __global__ void depth_keys_kernel(int64_t n, const float* depths, const int64_t*
   ids[i] = static_cast<int32_t>(i);
 }
 
+// report = {intersection count, input status}, for one transfer to the host.
+__global__ void report_kernel(int64_t n, const int64_t* offsets, const int32_t* status,
+                              int64_t* report) {
+  report[0] = n > 0 ? offsets[n - 1] : 0;
+  report[1] = *status;
+}
+
 // The Gaussian at depth rank j writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort.
 template <typename Key>
@@ -145,19 +152,30 @@ size_t presort_temp_bytes(int64_t n) {
   return sort_bytes > scan_bytes ? sort_bytes : scan_bytes;
 }
 
-void presort(int64_t n, const float* depths, const int64_t* tiles_touched, uint32_t* keys,
-             uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
-             void* temp, size_t temp_bytes, cudaStream_t stream) {
-  if (n == 0) return;
-  depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
-                                                                      keys, ids);
-  check_launch("depth keys");
-  cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0, 32,
-                                  stream);
-  check_launch("depth sort");
-  cub::DeviceScan::InclusiveSum(temp, temp_bytes, ranked_counts(tiles_touched, depth_order),
-                                offsets, n, stream);
-  check_launch("prefix sum");
+PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
+                      const int32_t* status, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
+                      int32_t* depth_order, int64_t* offsets, void* temp, size_t temp_bytes,
+                      cudaStream_t stream) {
+  if (n > 0) {
+    depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
+                                                                        keys, ids);
+    check_launch("depth keys");
+    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0,
+                                    32, stream);
+    check_launch("depth sort");
+    cub::DeviceScan::InclusiveSum(temp, temp_bytes, ranked_counts(tiles_touched, depth_order),
+                                  offsets, n, stream);
+    check_launch("prefix sum");
+  }
+  int64_t* report = offsets + n;
+  report_kernel<<<1, 1, 0, stream>>>(n, offsets, status, report);
+  check_launch("intersection count");
+  int64_t host[2] = {0, 0};
+  // To pageable memory: returns once the stream's work and the copy are done.
+  cudaMemcpyAsync(host, report, sizeof(host), cudaMemcpyDeviceToHost, stream);
+  cudaStreamSynchronize(stream);
+  check_launch("intersection count");
+  return {host[0], static_cast<int32_t>(host[1])};
 }
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <string>
+#include <utility>
 
 #include "../pointers.h"
 #include "stages.h"
@@ -70,13 +71,15 @@ void bind_cuda(py::module_& m) {
   m.def("presort_temp_bytes_cuda", [](int64_t n) { return cu::presort_temp_bytes(n); });
   m.def(
       "presort_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, Ptr keys,
+      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, Ptr status, Ptr keys,
          Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp, size_t temp_bytes) {
         DeviceGuard guard(device);
-        cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched),
-                    as<uint32_t>(keys), as<uint32_t>(keys_sorted), as<int32_t>(ids),
-                    as<int32_t>(depth_order), as<int64_t>(offsets), as<void>(temp), temp_bytes,
-                    as_stream(stream));
+        const cu::PresortReport r = cu::presort(
+            n, as<const float>(depths), as<const int64_t>(tiles_touched), as<const int32_t>(status),
+            as<uint32_t>(keys), as<uint32_t>(keys_sorted), as<int32_t>(ids),
+            as<int32_t>(depth_order), as<int64_t>(offsets), as<void>(temp), temp_bytes,
+            as_stream(stream));
+        return std::make_pair(r.n_isect, r.status);
       },
       nogil);
 

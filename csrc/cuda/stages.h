@@ -34,15 +34,21 @@ void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance
                      const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
                      cudaStream_t stream);
 
-// Before the host sync: the Gaussians by depth (stable, so equal depths stay
-// in index order; culled ones last) into depth_order [N], and offsets [N], the
-// inclusive prefix sum of their tiles_touched in that order: offsets[N-1] is
-// the intersection count. keys, keys_sorted, ids: [N] scratch. temp: scratch
-// of presort_temp_bytes(n) bytes.
+// Up to the host sync: the Gaussians by depth (stable, so equal depths stay
+// in index order; culled ones last) into depth_order [N], and offsets [N + 2]:
+// the inclusive prefix sum of their tiles_touched in that order, then the
+// intersection count and the input status (status [1], from the projection),
+// which come to the host in one transfer and are returned. keys,
+// keys_sorted, ids: [N] scratch. temp: scratch of presort_temp_bytes(n) bytes.
+struct PresortReport {
+  int64_t n_isect;
+  int32_t status;
+};
 size_t presort_temp_bytes(int64_t n);
-void presort(int64_t n, const float* depths, const int64_t* tiles_touched, uint32_t* keys,
-             uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
-             void* temp, size_t temp_bytes, cudaStream_t stream);
+PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
+                      const int32_t* status, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
+                      int32_t* depth_order, int64_t* offsets, void* temp, size_t temp_bytes,
+                      cudaStream_t stream);
 
 // What decides the tiles of a Gaussian (core/bin.h footprint).
 struct FootprintInputs {

@@ -69,6 +69,14 @@ def _ptr(t: torch.Tensor | None) -> int:
     return 0 if t is None or t.numel() == 0 else t.data_ptr()
 
 
+def _halves(t: torch.Tensor) -> tuple[int, int]:
+    """Data pointers of t[0] and t[1] of a contiguous [2, n] tensor (cheaper than indexing)."""
+    if t.numel() == 0:
+        return 0, 0
+    p = t.data_ptr()
+    return p, p + t.stride(0) * t.element_size()
+
+
 def _threads() -> int:
     return max(1, torch.get_num_threads())
 
@@ -186,15 +194,15 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     stream = torch.cuda.current_stream(dev).cuda_stream
     depth_keys = torch.empty(2, n, dtype=torch.int32, device=dev)  # uint32 bits
     depth_ids = torch.empty(2, n, dtype=torch.int32, device=dev)  # iota, then the depth order
-    offsets = torch.empty(n, dtype=torch.int64, device=dev)
+    offsets = torch.empty(n + 2, dtype=torch.int64, device=dev)  # + count and status
     temp = torch.empty(max(1, c.presort_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
-    c.presort_cuda(
-        dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched), _ptr(depth_keys[0]),
-        _ptr(depth_keys[1]), _ptr(depth_ids[0]), _ptr(depth_ids[1]), _ptr(offsets), _ptr(temp),
-        temp.numel(),
+    keys_in, keys_out = _halves(depth_keys)
+    ids_in, depth_order = _halves(depth_ids)
+    n_isect, status = c.presort_cuda(
+        dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched),
+        _ptr(proj.input_status), keys_in, keys_out, ids_in, depth_order, _ptr(offsets),
+        _ptr(temp), temp.numel(),
     )  # fmt: skip
-    total = offsets[-1:] if n > 0 else offsets.new_zeros(1)
-    n_isect, status = torch.cat([total, proj.input_status.to(torch.int64)]).tolist()
     raise_for_input_status(status)
     sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
     # Tile keys: int32 storage, of which the native side uses 2 bytes an entry when
@@ -208,9 +216,9 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     order = torch.empty(tiles, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), _ptr(depth_ids[1]), _ptr(offsets), cam.width,
-        cam.height, n_isect, _ptr(keys[0]), _ptr(keys[1]), _ptr(ids[0]), _ptr(ids[1]), _ptr(temp),
-        sort_temp_bytes, _ptr(starts), _ptr(order),
+        _ptr(proj.depths), _ptr(proj.radii), depth_order, _ptr(offsets), cam.width, cam.height,
+        n_isect, *_halves(keys), *_halves(ids), _ptr(temp), sort_temp_bytes, _ptr(starts),
+        _ptr(order),
     )  # fmt: skip
     return TileBins(sorted_ids=ids[1], tile_starts=starts, tile_order=order)
 
