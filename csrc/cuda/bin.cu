@@ -1,8 +1,8 @@
+#include <thrust/iterator/permutation_iterator.h>
+
 #include <cub/block/block_scan.cuh>
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
-#include <thrust/iterator/permutation_iterator.h>
-
 #include <type_traits>
 
 #include "../core/bin.h"
@@ -141,14 +141,13 @@ auto ranked_counts(const int64_t* tiles_touched, const int32_t* depth_order) {
 
 size_t presort_temp_bytes(int64_t n) {
   size_t sort_bytes = 0, scan_bytes = 0;
-  cub::DeviceRadixSort::SortPairs(nullptr, sort_bytes, static_cast<const uint32_t*>(nullptr),
-                                  static_cast<uint32_t*>(nullptr),
-                                  static_cast<const int32_t*>(nullptr),
-                                  static_cast<int32_t*>(nullptr), n);
-  cub::DeviceScan::InclusiveSum(nullptr, scan_bytes,
-                                ranked_counts(static_cast<const int64_t*>(nullptr),
-                                              static_cast<const int32_t*>(nullptr)),
-                                static_cast<int64_t*>(nullptr), n);
+  cub::DeviceRadixSort::SortPairs(
+      nullptr, sort_bytes, static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr),
+      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n);
+  cub::DeviceScan::InclusiveSum(
+      nullptr, scan_bytes,
+      ranked_counts(static_cast<const int64_t*>(nullptr), static_cast<const int32_t*>(nullptr)),
+      static_cast<int64_t*>(nullptr), n);
   return sort_bytes > scan_bytes ? sort_bytes : scan_bytes;
 }
 
@@ -160,8 +159,8 @@ PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touch
     depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
                                                                         keys, ids);
     check_launch("depth keys");
-    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0,
-                                    32, stream);
+    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0, 32,
+                                    stream);
     check_launch("depth sort");
     cub::DeviceScan::InclusiveSum(temp, temp_bytes, ranked_counts(tiles_touched, depth_order),
                                   offsets, n, stream);
@@ -182,11 +181,10 @@ size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
   return with_tile_key(width, height, [&](auto key) {
     using Key = decltype(key);
     size_t bytes = 0;
-    cub::DeviceRadixSort::SortPairs(nullptr, bytes, static_cast<const Key*>(nullptr),
-                                    static_cast<Key*>(nullptr),
-                                    static_cast<const int32_t*>(nullptr),
-                                    static_cast<int32_t*>(nullptr), n_isect, 0,
-                                    tile_bits(width, height));
+    cub::DeviceRadixSort::SortPairs(
+        nullptr, bytes, static_cast<const Key*>(nullptr), static_cast<Key*>(nullptr),
+        static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n_isect, 0,
+        tile_bits(width, height));
     return bytes;
   });
 }

@@ -74,11 +74,11 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, Ptr status, Ptr keys,
          Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp, size_t temp_bytes) {
         DeviceGuard guard(device);
-        const cu::PresortReport r = cu::presort(
-            n, as<const float>(depths), as<const int64_t>(tiles_touched), as<const int32_t>(status),
-            as<uint32_t>(keys), as<uint32_t>(keys_sorted), as<int32_t>(ids),
-            as<int32_t>(depth_order), as<int64_t>(offsets), as<void>(temp), temp_bytes,
-            as_stream(stream));
+        const cu::PresortReport r =
+            cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched),
+                        as<const int32_t>(status), as<uint32_t>(keys), as<uint32_t>(keys_sorted),
+                        as<int32_t>(ids), as<int32_t>(depth_order), as<int64_t>(offsets),
+                        as<void>(temp), temp_bytes, as_stream(stream));
         return std::make_pair(r.n_isect, r.status);
       },
       nogil);
@@ -109,15 +109,15 @@ void bind_cuda(py::module_& m) {
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr out_color, Ptr out_features, Ptr out_depth,
-         Ptr out_transmittance, Ptr out_n_contrib) {
+         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr out_color, Ptr out_features,
+         Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib)};
-        gs3lam::BlendInputs in = blend_inputs(means2d, conics, depths, radii, opacities, colors,
-                                              features, n_features, background, sorted_ids,
-                                              tile_starts);
+        gs3lam::BlendInputs in =
+            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
+                         background, sorted_ids, tile_starts);
         in.tile_order = as<const int32_t>(tile_order);
         cu::blend_forward(width, height, in, out, as_stream(stream));
       },
@@ -127,9 +127,10 @@ void bind_cuda(py::module_& m) {
       "blend_backward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr transmittance, Ptr n_contrib, Ptr up_color,
-         Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths,
-         Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only) {
+         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr transmittance, Ptr n_contrib,
+         Ptr up_color, Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics,
+         Ptr d_depths, Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background,
+         bool geometry_only) {
         DeviceGuard guard(device);
         const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
                                         as<const float>(up_depth), as<const float>(up_alpha)};
@@ -137,9 +138,9 @@ void bind_cuda(py::module_& m) {
                                               as<float>(d_depths),     as<float>(d_opacities),
                                               as<float>(d_colors),     as<float>(d_features),
                                               as<float>(d_background), geometry_only};
-        gs3lam::BlendInputs in = blend_inputs(means2d, conics, depths, radii, opacities, colors,
-                                              features, n_features, background, sorted_ids,
-                                              tile_starts);
+        gs3lam::BlendInputs in =
+            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
+                         background, sorted_ids, tile_starts);
         in.tile_order = as<const int32_t>(tile_order);
         cu::blend_backward(width, height, in, as<const float>(transmittance),
                            as<const int32_t>(n_contrib), up, out, as_stream(stream));

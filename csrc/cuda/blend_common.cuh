@@ -69,12 +69,12 @@ __device__ __forceinline__ void stage_gaussian(const BlendInputs& in, int64_t en
                                                int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
   b.id[t] = g;
-  b.geom[t] = make_float4(in.means2d[2 * g], in.means2d[2 * g + 1], in.conics[3 * g],
-                          in.conics[3 * g + 1]);
+  b.geom[t] =
+      make_float4(in.means2d[2 * g], in.means2d[2 * g + 1], in.conics[3 * g], in.conics[3 * g + 1]);
   b.geom2[t] = make_float2(in.conics[3 * g + 2], in.opacities[g]);
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g + f_offset;
-  b.ch[t][0] = make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2],
-                           in.depths[g]);
+  b.ch[t][0] =
+      make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2], in.depths[g]);
   // Four features per store, so that few loaded values are live at once.
 #pragma unroll
   for (int q = 1; q < Batch<NC, Size>::kVecs; ++q) {
