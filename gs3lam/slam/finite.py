@@ -18,7 +18,8 @@ def finite_flag(
     norm non-finite (finite entries overflow it only if their sum of magnitudes exceeds
     3e38, far beyond any loss or gradient here).
     """
-    parts = [t.detach() for t in tensors if t.numel() > 0]
+    # Gradients and detached losses need no detach: one op fewer each, every iteration.
+    parts = [t.detach() if t.requires_grad else t for t in tensors if t.numel() > 0]
     if not parts:
         return torch.ones((), dtype=torch.bool, device=device)
     norms = torch._foreach_norm(parts, 1)
