@@ -11,12 +11,14 @@ import torch.nn.functional as F
 
 
 @functools.lru_cache(maxsize=8)
-def _gaussian_row(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
-    """The 1-D window [channels, 1, 1, size] (normalised); transpose it for columns."""
+def _gaussian_windows(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
+    """The 1-D window (normalised) as conv2d weights for rows, [channels, 1, 1, size], and
+    for columns, [channels, 1, size, 1]."""
     x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
     g = torch.exp(-(x**2) / (2 * sigma**2))
     g = (g / g.sum()).to(device=device, dtype=dtype)
-    return g.reshape(1, 1, 1, size).expand(channels, 1, 1, size).contiguous()
+    row = g.reshape(1, 1, 1, size).expand(channels, 1, 1, size).contiguous()
+    return row, row.transpose(2, 3).contiguous()
 
 
 def _blur(stats: torch.Tensor, window: int, sigma: float) -> torch.Tensor:
@@ -25,21 +27,27 @@ def _blur(stats: torch.Tensor, window: int, sigma: float) -> torch.Tensor:
     The window is separable, and with zero padding the two 1-D passes (rows, then
     columns) equal the 2-D one: 2 x 11 taps instead of 121.
     """
-    row = _gaussian_row(window, sigma, stats.shape[1], str(stats.device), stats.dtype)
+    k = stats.shape[1]
+    row, col = _gaussian_windows(window, sigma, k, str(stats.device), stats.dtype)
     pad = window // 2
-    blurred = F.conv2d(stats, row, padding=(0, pad), groups=stats.shape[1])
-    return F.conv2d(blurred, row.transpose(2, 3), padding=(pad, 0), groups=stats.shape[1])
+    blurred = F.conv2d(stats, row, padding=(0, pad), groups=k)
+    return F.conv2d(blurred, col, padding=(pad, 0), groups=k)
+
+
+_C1, _C2 = 0.01**2, 0.03**2  # SSIM's stabilising constants (Wang et al. 2004)
 
 
 @dataclass(frozen=True)
 class SsimTarget:
-    """The reference image of ssim() with its local statistics, blurred once: a mapping
-    iteration then blurs only the statistics that involve the render."""
+    """The reference image b of ssim() with its local statistics, blurred once, in the form
+    ssim_to uses them: a mapping iteration then blurs only the statistics that involve the
+    render, and adds no constants of its own. The factors 2 are powers of two, exact in
+    floating point, so 2 b and 2 mu_b give the same SSIM terms as b and mu_b."""
 
-    image: torch.Tensor  # [1, C, H, W]
-    mean: torch.Tensor  # [1, C, H, W] local mean
-    mean_squared: torch.Tensor  # its square
-    variance: torch.Tensor  # [1, C, H, W] local variance
+    twice_image: torch.Tensor  # [1, C, H, W] 2 b
+    twice_mean: torch.Tensor  # [1, C, H, W] 2 mu_b, mu_b the local mean
+    mean_squared_c1: torch.Tensor  # mu_b^2 + C1
+    variance_c2: torch.Tensor  # [1, C, H, W] the local variance + C2
     window: int
     sigma: float
 
@@ -49,7 +57,7 @@ class SsimTarget:
         b = img.detach().permute(2, 0, 1)[None]
         mu, mean_sq = _blur(torch.cat([b, b * b], dim=1), window, sigma).chunk(2, dim=1)
         mu_sq = mu * mu
-        return SsimTarget(b, mu, mu_sq, mean_sq - mu_sq, window, sigma)
+        return SsimTarget(2 * b, 2 * mu, mu_sq + _C1, mean_sq - mu_sq + _C2, window, sigma)
 
 
 def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: float = 1.5):
@@ -60,19 +68,47 @@ def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: floa
 def ssim_to(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
     """ssim(img_a, img_b) with img_b's statistics from SsimTarget.of(img_b): the local
     statistics that involve img_a are blurred together in one separable pass."""
-    a, b = img_a.permute(2, 0, 1)[None], target.image
+    a = img_a.permute(2, 0, 1)[None]
     c = a.shape[1]
-    stats = torch.cat([a, a * a, a * b], dim=1)
-    mu_a, mean_aa, mean_ab = _blur(stats, target.window, target.sigma).split(c, dim=1)
-    mu_ab = mu_a * target.mean
+    stats = torch.cat([a, a * a, a * target.twice_image], dim=1)
+    mu_a, mean_aa, twice_mean_ab = _blur(stats, target.window, target.sigma).split(c, dim=1)
+    twice_mu_ab = mu_a * target.twice_mean
     mu_aa = mu_a * mu_a
-    c1, c2 = 0.01**2, 0.03**2
-    num = (2 * mu_ab + c1) * (2 * (mean_ab - mu_ab) + c2)
-    den = (mu_aa + target.mean_squared + c1) * (mean_aa - mu_aa + target.variance + c2)
+    num = (twice_mu_ab + _C1) * (twice_mean_ab - twice_mu_ab + _C2)
+    den = (mu_aa + target.mean_squared_c1) * (mean_aa - mu_aa + target.variance_c2)
     return (num / den).mean()
 
 
-_LEFT_OUT = -100  # F.cross_entropy's default ignore_index
+LEFT_OUT = -100  # F.cross_entropy's default ignore_index: a pixel without a semantic loss
+
+
+def semantic_targets(
+    labels: torch.Tensor, mask: torch.Tensor, ignore_index: int | None
+) -> torch.Tensor:
+    """labels [H, W] where mask is True and the label is not ignore_index, else LEFT_OUT.
+
+    Left-out pixels get cross_entropy's own ignore label: no boolean indexing (no host
+    sync), and their labels (which may be out of range) are never read.
+    """
+    keep = mask if ignore_index is None else mask & (labels != ignore_index)
+    return torch.where(keep, labels, LEFT_OUT)
+
+
+def semantic_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """The per-pixel cross-entropy [H, W] of logits [H, W, K] for targets [H, W]
+    (semantic_targets), 0 at LEFT_OUT pixels."""
+    k = logits.shape[-1]
+    # reduction="none" (summed by the caller): CUDA's reducing NLL kernel runs in a single
+    # block, which cost about 1 ms per forward+backward on a 1200x680 frame (H100).
+    ce = F.cross_entropy(logits.reshape(-1, k), targets.reshape(-1), ignore_index=LEFT_OUT,
+                         reduction="none")  # fmt: skip
+    return ce.reshape(targets.shape)
+
+
+def cross_entropy_scale(num_classes: int, normalize: bool) -> float:
+    """1 / ln K when `normalize` (a uniform prediction then costs 1 per pixel whatever K
+    is), else 1."""
+    return 1.0 / math.log(max(num_classes, 2)) if normalize else 1.0
 
 
 def semantic_cross_entropy_sum(
@@ -89,15 +125,14 @@ def semantic_cross_entropy_sum(
     logits [H, W, K], labels [H, W] int64, mask [H, W] bool.
     """
     k = logits.shape[-1]
-    keep = mask if ignore_index is None else mask & (labels != ignore_index)
-    # Left-out pixels get cross_entropy's own ignore label: no boolean indexing (no host
-    # sync), and their labels (which may be out of range) are never read.
-    target = torch.where(keep, labels, _LEFT_OUT)
-    # reduction="none", then sum: CUDA's reducing NLL kernel runs in a single block, which
-    # cost about 1 ms per forward+backward on a 1200x680 frame (H100).
-    ce = F.cross_entropy(logits.reshape(-1, k), target.reshape(-1), ignore_index=_LEFT_OUT,
-                         reduction="none").sum()  # fmt: skip
+    ce = semantic_cross_entropy(logits, semantic_targets(labels, mask, ignore_index)).sum()
     return ce / math.log(max(k, 2)) if normalize else ce
+
+
+@functools.lru_cache(maxsize=8)
+def _band_weights(weight_big: float, weight_small: float, device: str, dtype: torch.dtype):
+    """[2] (weight_big, -weight_small): DSR's weights of its two band sums, made once."""
+    return torch.tensor([weight_big, -weight_small], dtype=dtype).to(device)
 
 
 def depth_adaptive_scale_regularization(
@@ -112,9 +147,10 @@ def depth_adaptive_scale_regularization(
         return s.sum() * 0.0
     with torch.no_grad():
         sigma, mu = torch.std_mean(s)
-        big = s > mu + band_sigmas * sigma
-        small = s < mu - band_sigmas * sigma
-    # Masked means without boolean indexing (no host sync); an empty band adds 0.
-    big_mean = torch.where(big, s, 0.0).sum() / big.sum().clamp(min=1)
-    small_mean = torch.where(small, -torch.log(s), 0.0).sum() / small.sum().clamp(min=1)
-    return weight_big * big_mean + weight_small * small_mean
+        band = band_sigmas * sigma
+        outside = torch.stack([s > mu + band, s < mu - band])  # [2, N]: big, small
+        counts = outside.sum(1).clamp(min=1)
+    # Both bands in one pass: masked means without boolean indexing (no host sync), an
+    # empty band adding 0; the minus of -log s is in the weights.
+    means = torch.where(outside, torch.stack([s, torch.log(s)]), 0.0).sum(1) / counts
+    return torch.dot(means, _band_weights(weight_big, weight_small, str(s.device), s.dtype))

@@ -23,8 +23,10 @@ from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
 from gs3lam.slam.losses import (
     SsimTarget,
+    cross_entropy_scale,
     depth_adaptive_scale_regularization,
-    semantic_cross_entropy_sum,
+    semantic_cross_entropy,
+    semantic_targets,
     ssim_to,
 )
 from gs3lam.slam.pose import invert_rigid
@@ -164,13 +166,28 @@ def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) ->
     return field.keep(keep, optimizer)
 
 
+@dataclass(frozen=True)
+class FrameConstants:
+    """What mapping_loss needs of a frame that stays the same over the iterations."""
+
+    viewmat: torch.Tensor  # [4, 4] float32 on the device: the inverse of c2w
+    ssim_target: SsimTarget  # the SSIM statistics of the frame's image
+    semantic_targets: torch.Tensor | None  # the labels of the valid-depth pixels (losses)
+
+
 def frame_constants(
-    frame: FrameTensors, c2w: torch.Tensor, s: MappingSettings, device: torch.device
-) -> tuple[torch.Tensor, SsimTarget]:
-    """What mapping_loss needs of a frame that stays the same over the iterations: the view
-    matrix (the inverse of c2w, on the device) and the SSIM statistics of its image."""
+    frame: FrameTensors,
+    c2w: torch.Tensor,
+    s: MappingSettings,
+    device: torch.device,
+    ignore_index: int | None,
+) -> FrameConstants:
+    """Computed once per frame and mapping call (map_frame keeps them per keyframe)."""
     viewmat = invert_rigid(c2w).to(torch.float32).to(device)
-    return viewmat, SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma)
+    targets = None
+    if frame.labels is not None:
+        targets = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
+    return FrameConstants(viewmat, SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma), targets)
 
 
 def mapping_loss(
@@ -180,30 +197,29 @@ def mapping_loss(
     c2w: torch.Tensor,
     s: MappingSettings,
     ignore_index: int | None,
-    viewmat: torch.Tensor | None = None,
-    ssim_target: SsimTarget | None = None,
+    constants: FrameConstants | None = None,
 ) -> torch.Tensor:
-    """viewmat and ssim_target: frame_constants(frame, c2w, ...), when the caller keeps them
-    across iterations."""
+    """constants: frame_constants(frame, c2w, ...), when the caller keeps them across
+    iterations."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
-    if viewmat is None or ssim_target is None:
-        viewmat, ssim_target = frame_constants(frame, c2w, s, field.device)
+    if constants is None:
+        constants = frame_constants(frame, c2w, s, field.device, ignore_index)
     inputs = field.render_inputs()
-    r = render_field(field, viewmat, frame.K, frame.width, frame.height, semantics=semantics,
-                     inputs=inputs)  # fmt: skip
-    valid, n_valid = frame.valid_depth, frame.valid_count
-    # The L1 terms of colour (its 1 - lambda share) and depth, per pixel, summed once.
+    r = render_field(field, constants.viewmat, frame.K, frame.width, frame.height,
+                     semantics=semantics, inputs=inputs)  # fmt: skip
+    # The per-pixel terms (the L1 of colour, its 1 - lambda share, the L1 of depth and the
+    # cross-entropy) are added per pixel and summed once: one reduction, one backward.
     color_l1 = (r.color - frame.rgb).abs().mean(-1)
     per_pixel = torch.add(s.weight_color * (1 - s.ssim_weight) * color_l1,
                           (r.depth - frame.depth).abs(), alpha=s.weight_depth)  # fmt: skip
-    loss = torch.where(valid, per_pixel, 0.0).sum() / n_valid
-    dssim = 1 - ssim_to(r.color, ssim_target)
-    loss = loss + (s.weight_color * s.ssim_weight) * dssim
     if semantics:
-        ce = semantic_cross_entropy_sum(
-            decoder(r.features), frame.labels, valid, ignore_index, s.normalize_ce
-        )
-        loss = loss + s.weight_semantic * ce / n_valid
+        logits = decoder(r.features)
+        ce = semantic_cross_entropy(logits, constants.semantic_targets)  # 0 off the targets
+        weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
+        per_pixel = torch.add(per_pixel, ce, alpha=weight)
+    loss = torch.where(frame.valid_depth, per_pixel, 0.0).sum() / frame.valid_count
+    dssim = 1 - ssim_to(r.color, constants.ssim_target)
+    loss = torch.add(loss, dssim, alpha=s.weight_color * s.ssim_weight)
     if s.dsr:
         loss = loss + depth_adaptive_scale_regularization(
             inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
@@ -236,7 +252,7 @@ def map_frame(
             current, current_c2w, keyframes, s.lckm_window, generator, s.lckm_sample_pixels
         )
     pruned, first, last = 0, float("nan"), float("nan")
-    prepared: dict[int, tuple[torch.Tensor, SsimTarget]] = {}  # per choice (-1: current)
+    prepared: dict[int, FrameConstants] = {}  # per choice (-1: current)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
@@ -253,14 +269,14 @@ def map_frame(
         frame, c2w = (current, current_c2w) if choice < 0 else (
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
         if choice not in prepared:  # what stays the same for a frame, over the iterations
-            prepared[choice] = frame_constants(frame, c2w, s, field.device)
-        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index, *prepared[choice])
+            prepared[choice] = frame_constants(frame, c2w, s, field.device, ignore_index)
+        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index, prepared[choice])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        skipped += fused_step_if_finite(optimizer, loss.detach()).to(torch.int64)
         # Kept on the device: reading them here would make every iteration wait.
-        first = loss.detach() if it == 0 else first
         last = loss.detach()
+        first = last if it == 0 else first
+        skipped += fused_step_if_finite(optimizer, last)  # int64 += bool
     if on_iteration is not None:
         on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
