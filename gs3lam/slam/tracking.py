@@ -12,7 +12,7 @@ import torch
 from gs3lam.slam.field import SGField
 from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
-from gs3lam.slam.losses import semantic_cross_entropy_sum
+from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import SemanticDecoder, render_field
 
@@ -55,12 +55,13 @@ def observed_mask(
     outlier_factor: float,
     use_alpha: bool = True,
     depth_error: torch.Tensor | None = None,
+    valid: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """M_obs (Eq. 15): valid depth, alpha > tau_obs, depth error < factor x median error.
 
-    depth_error: |render_depth - depth|, when the caller has it already.
+    depth_error: |render_depth - depth|, and valid: depth > 0, when the caller has them.
     """
-    mask = depth > 0
+    mask = depth > 0 if valid is None else valid
     if use_alpha:
         mask = mask & (render_alpha > tau_obs)
     err = (render_depth - depth).abs() if depth_error is None else depth_error
@@ -78,24 +79,28 @@ def tracking_loss(
     s: TrackingSettings,
     ignore_index: int | None,
     inputs: dict[str, torch.Tensor] | None = None,
+    labels: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """inputs: the field's detached render inputs, when the caller has them already."""
+    """inputs: the field's detached render inputs; labels: the frame's semantic targets on
+    its valid depth (semantic_targets); both when the caller has them already."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     r = render_field(field, viewmat, frame.K, frame.width, frame.height, detach_field=True,
                      semantics=semantics, inputs=inputs)  # fmt: skip
     depth_error = (r.depth - frame.depth).abs()
     with torch.no_grad():
         mask = observed_mask(r.alpha, r.depth, frame.depth, s.tau_obs, s.depth_outlier_factor,
-                             s.use_observed_mask, depth_error.detach())  # fmt: skip
+                             s.use_observed_mask, depth_error, frame.valid_depth)  # fmt: skip
     color_error = (r.color - frame.rgb).abs().sum(-1)
     per_pixel = torch.add(s.weight_color * color_error, depth_error, alpha=s.weight_depth)
-    loss = torch.where(mask, per_pixel, 0.0).sum()
     if semantics:
-        ce = semantic_cross_entropy_sum(
-            decoder(r.features), frame.labels, mask, ignore_index, s.normalize_ce
-        )
-        loss = loss + s.weight_semantic * ce
-    return loss
+        if labels is None:
+            labels = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
+        logits = decoder(r.features)
+        # Added per pixel (0 off M_obs) and summed with the rest: one reduction, one backward.
+        ce = semantic_cross_entropy(logits, semantic_targets(labels, mask, None))
+        weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
+        per_pixel = torch.add(per_pixel, ce, alpha=weight)
+    return torch.where(mask, per_pixel, 0.0).sum()
 
 
 def track_frame(
@@ -124,7 +129,7 @@ def track_frame(
     )
     if decoder is not None:
         decoder.requires_grad_(False)
-    best_q, best_t = quat.detach().clone(), trans.detach().clone()
+    best_pose = torch.cat([quat, trans]).detach()  # [7]: quaternion, translation
     best_loss = torch.full((), float("inf"), device=field.device)
     first_loss = torch.full((), float("nan"), device=field.device)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
@@ -132,25 +137,30 @@ def track_frame(
     ran = 0
     start = time.perf_counter()
     try:
-        # The map is frozen while tracking: activate it once for all iterations.
+        # The map is frozen while tracking: activate it once for all iterations; the
+        # frame's semantic targets do not change either.
         inputs = {k: v.detach() for k, v in field.render_inputs().items()}
+        labels = None
+        if frame.labels is not None:
+            labels = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
         for it in range(s.iterations):
             if on_iteration is not None:
                 on_iteration()
             viewmat = pose_matrix(quat, trans)
-            loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs)
+            loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs, labels)
             value = loss.detach()
             if it == 0:
-                first_loss = value.clone()
+                first_loss = value
+            with torch.no_grad():
+                pose = torch.cat([quat, trans])  # the pose of this loss
             finite = torch.isfinite(value)  # a non-finite loss: nothing to learn from
+            improved = finite & (value < best_loss)
             # The last evaluated (finite) iterate when keep_best_pose is off.
-            better = finite & (value < best_loss) if s.keep_best_pose else finite
-            best_q = torch.where(better, quat.detach(), best_q)
-            best_t = torch.where(better, trans.detach(), best_t)
-            best_loss = torch.where(finite, torch.minimum(best_loss, value), best_loss)
+            best_pose = torch.where(improved if s.keep_best_pose else finite, pose, best_pose)
+            best_loss = torch.where(improved, value, best_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            skipped += step_if_finite(opt, quat, trans, value)
+            skipped += step_if_finite(opt, quat, trans, value, pose)  # int64 += bool
             ran = it + 1
             if s.stop_tolerance > 0 and ran % s.stop_window == 0 and ran < s.iterations:
                 # The loop's only host read, once a window: has the best loss still moved?
@@ -163,7 +173,7 @@ def track_frame(
         if decoder is not None:
             decoder.requires_grad_(True)
     # The one host read of the frame: the pose (kept on the host, like frame 0's) and the losses.
-    c2w_best = invert_rigid(pose_matrix(best_q, best_t).detach().to(torch.float64))
+    c2w_best = invert_rigid(pose_matrix(best_pose[:4], best_pose[4:]).to(torch.float64))
     scalars = torch.stack([best_loss, first_loss, skipped.to(best_loss.dtype)]).to(torch.float64)
     host = torch.cat([c2w_best.reshape(-1), scalars]).tolist()
     best_value, first_value, skipped_value = host[16:]
@@ -179,20 +189,24 @@ def track_frame(
 
 
 def step_if_finite(
-    opt: torch.optim.Adam, quat: torch.Tensor, trans: torch.Tensor, loss: torch.Tensor
+    opt: torch.optim.Adam,
+    quat: torch.Tensor,
+    trans: torch.Tensor,
+    loss: torch.Tensor,
+    before: torch.Tensor,
 ) -> torch.Tensor:
     """opt.step() on quat and trans, not taken unless the loss and the gradients are finite
-    (fused_step_if_finite), and undone unless the updated pose is; returns 1 (a device
-    tensor) for a step not taken, else 0. Decided on the device: the loop never waits.
+    (fused_step_if_finite), and undone unless the updated pose is; returns a 0-dim bool
+    device tensor, True for a step not taken. Decided on the device: the loop never waits.
+
+    before: torch.cat([quat, trans]) before the step, what an undone step restores.
     """
     if quat.grad is None or trans.grad is None:  # no gradient reached the pose
-        return torch.ones((), dtype=torch.int64, device=loss.device)
+        return torch.ones((), dtype=torch.bool, device=loss.device)
     with torch.no_grad():
-        before = torch.cat([quat, trans])
         bad_input = fused_step_if_finite(opt, loss)
         after = torch.cat([quat, trans])
-        bad_update = torch.isfinite(after).logical_not().any()
-        kept = torch.where(bad_update, before, after)
-        quat.copy_(kept[:4])
-        trans.copy_(kept[4:])
-    return (bad_input | bad_update).to(torch.int64)
+        good_update = torch.isfinite(after).all()
+        kept = torch.where(good_update, after, before)
+        torch._foreach_copy_([quat, trans], list(kept.split([4, 3])))
+    return bad_input | good_update.logical_not()
