@@ -96,8 +96,9 @@ def tracking_loss(
         if labels is None:
             labels = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
         logits = decoder(r.features)
-        # Added per pixel (0 off M_obs) and summed with the rest: one reduction, one backward.
-        ce = semantic_cross_entropy(logits, semantic_targets(labels, mask, None))
+        # Added per pixel and summed with the rest: one reduction, one backward. Its pixels
+        # off M_obs are left out by that sum's mask, so the targets need not be masked.
+        ce = semantic_cross_entropy(logits, labels)
         weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
         per_pixel = torch.add(per_pixel, ce, alpha=weight)
     return torch.where(mask, per_pixel, 0.0).sum()
