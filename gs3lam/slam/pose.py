@@ -42,9 +42,12 @@ def rotmat_to_quat(R: torch.Tensor) -> torch.Tensor:
 
 
 @functools.lru_cache(maxsize=8)
-def _pose_maps(device: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _pose_maps(
+    device: str, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Constants of pose_matrix: ROTATION [9, 16] maps the entries of q q^T to |q|^2 R;
-    PLACE [16, 12] puts (R, t) into a 4x4 matrix; CORNER is its constant 1."""
+    PLACE [16, 12] puts (R, t) into a 4x4 matrix; CORNER is its constant 1; GRADIENT [16, 9]
+    maps a gradient g of R to B + B^T, B = ROTATION^T g as a 4x4 (the backward's)."""
     rotation = torch.zeros(9, 4, 4, dtype=torch.float64)
     w, x, y, z = range(4)
     for row, col, terms in (
@@ -60,6 +63,7 @@ def _pose_maps(device: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Ten
     ):
         for a, b, c in terms:
             rotation[3 * row + col, a, b] = c
+    gradient = (rotation + rotation.transpose(1, 2)).reshape(9, 16).T
     place = torch.zeros(16, 12, dtype=torch.float64)
     for i in range(3):
         for j in range(3):
@@ -67,7 +71,35 @@ def _pose_maps(device: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Ten
         place[4 * i + 3, 9 + i] = 1.0
     corner = torch.zeros(16, dtype=torch.float64)
     corner[15] = 1.0
-    return tuple(t.to(device=device, dtype=dtype) for t in (rotation.reshape(9, 16), place, corner))
+    maps = (rotation.reshape(9, 16), place, corner, gradient)
+    return tuple(t.to(device=device, dtype=dtype).contiguous() for t in maps)
+
+
+class _PoseMatrix(torch.autograd.Function):
+    """pose_matrix with its backward written out: autograd's own took ~25 small ops per
+    tracking iteration for these 7 numbers, this takes 9.
+
+    With n = q.q and r = ROTATION vec(q q^T) / n (R, flattened), for a gradient g of r:
+    dL/dq = ((B + B^T) q - 2 (g.r) q) / n, with B = ROTATION^T g as a 4x4 matrix.
+    """
+
+    @staticmethod
+    def forward(ctx, quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
+        rotation, place, corner, _ = _pose_maps(str(quat.device), quat.dtype)
+        norm2 = torch.dot(quat, quat)
+        r = torch.mv(rotation, torch.outer(quat, quat).reshape(16)) / norm2
+        ctx.save_for_backward(quat, r, norm2)
+        return torch.addmv(corner, place, torch.cat([r, trans])).reshape(4, 4)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        quat, r, norm2 = ctx.saved_tensors
+        gradient = _pose_maps(str(quat.device), quat.dtype)[3]
+        g = grad[:3, :3].reshape(9)
+        sym = torch.mv(gradient, g).reshape(4, 4)  # B + B^T
+        grad_q = torch.addcmul(torch.mv(sym, quat), torch.dot(g, r), quat, value=-2) / norm2
+        return grad_q, grad[:3, 3]
 
 
 def pose_matrix(quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
@@ -78,9 +110,7 @@ def pose_matrix(quat: torch.Tensor, trans: torch.Tensor) -> torch.Tensor:
     matrix products, a camera-tracking iteration costs a handful of kernels here instead of
     the ~100 (forward and backward) of building R entry by entry.
     """
-    rotation, place, corner = _pose_maps(str(quat.device), quat.dtype)
-    r = rotation @ torch.outer(quat, quat).reshape(16) / torch.dot(quat, quat)
-    return torch.addmv(corner, place, torch.cat([r, trans.reshape(3)])).reshape(4, 4)
+    return _PoseMatrix.apply(quat, trans)
 
 
 def invert_rigid(T: torch.Tensor) -> torch.Tensor:
