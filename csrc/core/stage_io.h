@@ -23,6 +23,8 @@ enum InputStatus : int32_t {
   kBadColors = 8,
   kBadFeatures = 16,
   kBadBackground = 32,
+  // CUDA calls given a capacity (no host sync): more tile intersections than it.
+  kIntersectionOverflow = 64,
 };
 
 // Whether the count values at v (null: none) are all finite.
@@ -103,6 +105,10 @@ struct BlendInputs {
   // CUDA: [n_tiles], the order the blend kernels take the tiles in (longest
   // lists first); null = row-major. The CPU schedules its own tiles.
   const int32_t* tile_order = nullptr;
+  // CUDA calls given a capacity: the input status word ([1], InputStatus), which
+  // they could not check on the host; when it is nonzero every output is NaN
+  // (and n_contrib 0, so the backward adds nothing). Null: not read.
+  const int32_t* status = nullptr;
 };
 
 struct BlendOutputs {

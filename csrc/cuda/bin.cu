@@ -37,19 +37,23 @@ __global__ void depth_keys_kernel(int64_t n, const float* depths, const int64_t*
   ids[i] = static_cast<int32_t>(i);
 }
 
-// report = {intersection count, input status}, for one transfer to the host.
-__global__ void report_kernel(int64_t n, const int64_t* offsets, const int32_t* status,
+// report = {intersection count, input status}, for one transfer to the host;
+// with a capacity (>= 0), a count above it is an error of the call.
+__global__ void report_kernel(int64_t n, const int64_t* offsets, int64_t capacity, int32_t* status,
                               int64_t* report) {
-  report[0] = n > 0 ? offsets[n - 1] : 0;
+  const int64_t count = n > 0 ? offsets[n - 1] : 0;
+  if (capacity >= 0 && count > capacity) *status |= kIntersectionOverflow;
+  report[0] = count;
   report[1] = *status;
 }
 
 // The Gaussian at depth rank j writes its entries at [offsets[j - 1],
-// offsets[j]), so the entries are in depth order before the tile sort.
+// offsets[j]), so the entries are in depth order before the tile sort; none at
+// or past capacity (a call whose count exceeds it fails, see report_kernel).
 template <typename Key>
 __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t* depth_order,
-                                    const int64_t* offsets, int width, int height, Key* keys,
-                                    int32_t* ids) {
+                                    const int64_t* offsets, int width, int height, int64_t capacity,
+                                    Key* keys, int32_t* ids) {
   const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (j >= n) return;
   const int32_t i = depth_order[j];
@@ -61,13 +65,27 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
   // The projection counted the same tiles, so they end exactly at offsets[j].
   int64_t at = j == 0 ? 0 : offsets[j - 1];
   for_each_tile(cam, f, [&](int tile) {
-    keys[at] = static_cast<Key>(tile);
-    ids[at] = i;
+    if (at < capacity) {
+      keys[at] = static_cast<Key>(tile);
+      ids[at] = i;
+    }
     ++at;
   });
 }
 
-// Entry i opens every tile between the previous entry's tile and its own.
+// The slots past the intersection count of a call given a capacity: tile id
+// n_tiles, which sorts after every tile and opens none.
+template <typename Key>
+__global__ void unused_entries_kernel(int64_t capacity, const int64_t* count, int64_t n_tiles,
+                                      Key* keys, int32_t* ids) {
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= capacity || i < *count) return;
+  keys[i] = static_cast<Key>(n_tiles);
+  ids[i] = 0;
+}
+
+// Entry i opens every tile between the previous entry's tile and its own (up
+// to tile n_tiles, the end, for the unused slots of a capacity).
 template <typename Key>
 __global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const Key* tiles,
                                    int64_t* starts) {
@@ -119,9 +137,10 @@ int64_t tile_count(int width, int height) {
          ((height + kTileSize - 1) / kTileSize);
 }
 
+// Bits of the tile keys: ids 0 to n_tiles, the unused-slot id included.
 int tile_bits(int width, int height) {
   int bits = 1;  // one at least: a sort over no bits is not a sort CUB promises
-  while ((int64_t{1} << bits) < tile_count(width, height)) ++bits;
+  while ((int64_t{1} << bits) <= tile_count(width, height)) ++bits;
   return bits;
 }
 
@@ -152,9 +171,9 @@ size_t presort_temp_bytes(int64_t n) {
 }
 
 PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      const int32_t* status, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
-                      int32_t* depth_order, int64_t* offsets, void* temp, size_t temp_bytes,
-                      cudaStream_t stream) {
+                      int64_t capacity, int32_t* status, uint32_t* keys, uint32_t* keys_sorted,
+                      int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
+                      size_t temp_bytes, cudaStream_t stream) {
   if (n > 0) {
     depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
                                                                         keys, ids);
@@ -167,8 +186,9 @@ PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touch
     check_launch("prefix sum");
   }
   int64_t* report = offsets + n;
-  report_kernel<<<1, 1, 0, stream>>>(n, offsets, status, report);
+  report_kernel<<<1, 1, 0, stream>>>(n, offsets, capacity, status, report);
   check_launch("intersection count");
+  if (capacity >= 0) return {-1, 0};  // the caller reads the report later, if at all
   int64_t host[2] = {0, 0};
   // To pageable memory: returns once the stream's work and the copy are done.
   cudaMemcpyAsync(host, report, sizeof(host), cudaMemcpyDeviceToHost, stream);
@@ -190,9 +210,10 @@ size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
 }
 
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
-                 const int64_t* offsets, int width, int height, int64_t n_isect, void* keys,
-                 void* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
-                 size_t temp_bytes, int64_t* starts, cudaStream_t stream) {
+                 const int64_t* offsets, int width, int height, int64_t n_isect,
+                 const int64_t* device_count, void* keys, void* keys_sorted, int32_t* ids,
+                 int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* starts,
+                 cudaStream_t stream) {
   const int64_t n_tiles = tile_count(width, height);
   if (n_isect == 0) {
     cudaMemsetAsync(starts, 0, sizeof(int64_t) * (n_tiles + 1), stream);
@@ -204,8 +225,13 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
     Key* k = static_cast<Key*>(keys);
     Key* k_sorted = static_cast<Key*>(keys_sorted);
     emit_entries_kernel<Key><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-        n, in, depth_order, offsets, width, height, k, ids);
+        n, in, depth_order, offsets, width, height, n_isect, k, ids);
     check_launch("tile entries");
+    if (device_count != nullptr) {
+      unused_entries_kernel<Key><<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
+          n_isect, device_count, n_tiles, k, ids);
+      check_launch("unused entries");
+    }
     cub::DeviceRadixSort::SortPairs(temp, temp_bytes, k, k_sorted, ids, ids_sorted, n_isect, 0,
                                     tile_bits(width, height), stream);
     check_launch("tile sort");

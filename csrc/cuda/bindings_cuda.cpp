@@ -71,12 +71,13 @@ void bind_cuda(py::module_& m) {
   m.def("presort_temp_bytes_cuda", [](int64_t n) { return cu::presort_temp_bytes(n); });
   m.def(
       "presort_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, Ptr status, Ptr keys,
-         Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp, size_t temp_bytes) {
+      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, int64_t capacity,
+         Ptr status, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
+         size_t temp_bytes) {
         DeviceGuard guard(device);
         const cu::PresortReport r =
-            cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched),
-                        as<const int32_t>(status), as<uint32_t>(keys), as<uint32_t>(keys_sorted),
+            cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched), capacity,
+                        as<int32_t>(status), as<uint32_t>(keys), as<uint32_t>(keys_sorted),
                         as<int32_t>(ids), as<int32_t>(depth_order), as<int64_t>(offsets),
                         as<void>(temp), temp_bytes, as_stream(stream));
         return std::make_pair(r.n_isect, r.status);
@@ -89,18 +90,18 @@ void bind_cuda(py::module_& m) {
   m.def(
       "bin_gaussians_cuda",
       [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
-         Ptr radii, Ptr depth_order, Ptr offsets, int width, int height, int64_t n_isect, Ptr keys,
-         Ptr keys_sorted, Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts,
-         Ptr tile_order) {
+         Ptr radii, Ptr depth_order, Ptr offsets, int width, int height, int64_t n_isect,
+         Ptr device_count, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr ids_sorted, Ptr temp,
+         size_t temp_bytes, Ptr tile_starts, Ptr tile_order) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
         const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
                                      as<const float>(opacities), as<const float>(depths),
                                      as<const int32_t>(radii)};
         cu::bin_entries(n, fp, as<const int32_t>(depth_order), as<const int64_t>(offsets), width,
-                        height, n_isect, as<void>(keys), as<void>(keys_sorted), as<int32_t>(ids),
-                        as<int32_t>(ids_sorted), as<void>(temp), temp_bytes,
-                        as<int64_t>(tile_starts), s);
+                        height, n_isect, as<const int64_t>(device_count), as<void>(keys),
+                        as<void>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
+                        as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
         cu::order_tiles(width, height, as<const int64_t>(tile_starts), as<int32_t>(tile_order), s);
       },
       nogil);
@@ -109,8 +110,8 @@ void bind_cuda(py::module_& m) {
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr out_color, Ptr out_features,
-         Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib) {
+         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr status, Ptr out_color,
+         Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
                                        as<float>(out_depth), as<float>(out_transmittance),
@@ -119,6 +120,7 @@ void bind_cuda(py::module_& m) {
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
         in.tile_order = as<const int32_t>(tile_order);
+        in.status = as<const int32_t>(status);
         cu::blend_forward(width, height, in, out, as_stream(stream));
       },
       nogil);

@@ -6,6 +6,22 @@ namespace gs3lam::cuda {
 
 namespace {
 
+// A call whose inputs or intersection capacity failed (BlendInputs::status):
+// NaN outputs, no contributors.
+__device__ void write_failed_pixel(int width, const PixelOfTile& pix, const BlendOutputs& out,
+                                   int n_features, int f_offset, int f_count) {
+  const float nan = __int_as_float(0x7fc00000);
+  const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
+  if (f_offset == 0) {
+    for (int c = 0; c < 3; ++c) out.color[3 * p + c] = nan;
+    out.depth[p] = nan;
+    out.transmittance[p] = nan;
+    out.n_contrib[p] = 0;
+  }
+  for (int c = 0; c < f_count; ++c)
+    out.features[static_cast<int64_t>(n_features) * p + f_offset + c] = nan;
+}
+
 // One block per tile, one thread per pixel; the tile's Gaussians are staged
 // in shared memory batch by batch and every thread walks them front to back.
 template <int NC>
@@ -15,6 +31,10 @@ __global__ void __launch_bounds__(kBlockPixels)
   constexpr int kBatch = batch_size<NC>();
   __shared__ Batch<NC> batch;
   const PixelOfTile pix = pixel_of_block(width, height, in.tile_order);
+  if (in.status != nullptr && *in.status != 0) {  // the same word for the whole block
+    if (pix.inside) write_failed_pixel(width, pix, out, in.n_features, f_offset, f_count);
+    return;
+  }
   const int64_t start = in.tile_starts[pix.tile], end = in.tile_starts[pix.tile + 1];
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
 

@@ -40,15 +40,17 @@ void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance
 // intersection count and the input status (status [1], from the projection),
 // which come to the host in one transfer and are returned. keys,
 // keys_sorted, ids: [N] scratch. temp: scratch of presort_temp_bytes(n) bytes.
+// capacity >= 0: no transfer and no sync (returns {-1, 0}); a count above the
+// capacity sets kIntersectionOverflow in status. -1: none.
 struct PresortReport {
   int64_t n_isect;
   int32_t status;
 };
 size_t presort_temp_bytes(int64_t n);
 PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      const int32_t* status, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
-                      int32_t* depth_order, int64_t* offsets, void* temp, size_t temp_bytes,
-                      cudaStream_t stream);
+                      int64_t capacity, int32_t* status, uint32_t* keys, uint32_t* keys_sorted,
+                      int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
+                      size_t temp_bytes, cudaStream_t stream);
 
 // What decides the tiles of a Gaussian (core/bin.h footprint).
 struct FootprintInputs {
@@ -63,11 +65,15 @@ struct FootprintInputs {
 // sorted by tile into ids_sorted [n_isect], and tile_starts [n_tiles + 1].
 // keys, keys_sorted: n_isect tile ids each, 2 bytes per entry for up to 65,535
 // tiles, else 4. temp: scratch of tile_sort_temp_bytes() bytes.
+// device_count: null when n_isect is the intersection count; else n_isect is a
+// capacity and *device_count (offsets[n]) the count, on the device: the
+// entries past it are unused, those past the capacity dropped.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
-                 const int64_t* offsets, int width, int height, int64_t n_isect, void* keys,
-                 void* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
-                 size_t temp_bytes, int64_t* tile_starts, cudaStream_t stream);
+                 const int64_t* offsets, int width, int height, int64_t n_isect,
+                 const int64_t* device_count, void* keys, void* keys_sorted, int32_t* ids,
+                 int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* tile_starts,
+                 cudaStream_t stream);
 
 // tile_order [n_tiles]: the tiles by decreasing list length, the order the
 // blend kernels take them in, so that the longest tiles start first and the

@@ -9,7 +9,7 @@ import torch
 from gs3lam.rasterizer import stages
 from gs3lam.rasterizer._native import check_cuda_device
 from gs3lam.rasterizer.function import RasterizeGaussians
-from gs3lam.rasterizer.validation import check_camera, check_inputs
+from gs3lam.rasterizer.validation import check_camera, check_capacity, check_inputs
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,13 @@ class RasterOutput:
         alpha: [H, W, 1] float32, sum_i w_i = 1 - T, in [0, 1).
         radii: [N] int32 screen-space radius in pixels (3 sigma of the dilated 2D
             covariance, rounded up), 0 where the Gaussian was culled. Not differentiable.
+        intersections: 0-dim int64, the (tile, Gaussian) pairs the call had. On the host,
+            except after a CUDA call given ``max_intersections``: then on the GPU, and
+            reading it waits for the call.
+        status: 0-dim int32, 0 unless a call given ``max_intersections`` failed (more
+            intersections than that, or a non-finite input that a call without it would
+            have raised ValueError for); such a call's float outputs are NaN.
+            :meth:`raise_for_status` reads it.
     """
 
     color: torch.Tensor  # [H, W, 3] sum_i w_i c_i + T * background
@@ -35,6 +42,21 @@ class RasterOutput:
     depth: torch.Tensor  # [H, W, 1] sum_i w_i z_i (divide by alpha for expected depth)
     alpha: torch.Tensor  # [H, W, 1] sum_i w_i = 1 - T
     radii: torch.Tensor  # [N] int32 screen radius in pixels, 0 where culled
+    # None from the dense reference renderer, which has neither.
+    intersections: torch.Tensor | None = None  # 0-dim int64 (tile, Gaussian) pairs
+    status: torch.Tensor | None = None  # 0-dim int32, nonzero: a max_intersections call failed
+
+    def raise_for_status(self) -> None:
+        """Raises what a call given ``max_intersections`` could not: RuntimeError when
+        it had more intersections, ValueError for a non-finite input. Waits for the GPU."""
+        status = 0 if self.status is None else int(self.status)
+        if status & stages.OVERFLOW:
+            raise RuntimeError(
+                f"the call had {int(self.intersections)} tile intersections, more than its "
+                "max_intersections: its outputs are NaN; render again with a larger "
+                "max_intersections, or None"
+            )
+        stages.raise_for_input_status(status)
 
 
 def rasterize(
@@ -51,6 +73,7 @@ def rasterize(
     background: torch.Tensor | None = None,
     near: float = 0.01,
     far: float = 1e10,
+    max_intersections: int | None = None,
 ) -> RasterOutput:
     """Render 3D Gaussians into colour, features, depth and alpha in one pass.
 
@@ -85,6 +108,15 @@ def rasterize(
             ``color`` only (not features, depth or alpha). None means black.
         near: Gaussians whose centre has camera-space depth z < near are culled (> 0).
         far: Gaussians whose centre has z > far are culled (> near).
+        max_intersections: None, or the most (tile, Gaussian) pairs the call may have
+            (an int >= 0), for loops that render the same scene again and again (SLAM).
+            None: a CUDA call waits once for the GPU, to size its buffers exactly. An
+            int: its buffers are sized for that many and it does not wait, so the host
+            can queue the next work while the GPU renders; a call that turns out to have
+            more renders NaN and says so in ``status`` (so do CUDA input errors, instead
+            of a ValueError). ``intersections`` then tells the count to size the next
+            call with. The CPU, which counts on the host anyway, keeps the same capacity
+            semantics (and raises input errors), at no gain.
 
     All tensors must be on the same device (CPU or one CUDA device), float32, and are
     made contiguous if they are not.
@@ -137,7 +169,8 @@ def rasterize(
         - For pose-only optimisation, leave requires_grad off on the Gaussian
           parameters (see Gradients).
         - On CUDA the call does not synchronise the host except to size the
-          intersection buffer; it runs on torch's current stream.
+          intersection buffer (not even that with ``max_intersections``); it runs on
+          torch's current stream.
 
     Bad values (see ``gs3lam/rasterizer/validation.py``; fuzzed by tests/rasterizer/fuzz.py):
         - NaN or infinite means, quats or scales, a zero quaternion, a centre at or
@@ -180,6 +213,7 @@ def rasterize(
     # projection on CUDA).
     x = check_inputs(means, quats, scales, opacities, colors, viewmat, K, width, height,
                      features, background, near, far, check_values=False)  # fmt: skip
+    capacity = check_capacity(max_intersections)
     if x.viewmat.is_cuda:
         # Checked on the device and reported with the intersection count, so
         # validation costs no extra host sync (stages.bin_gaussians).
@@ -189,7 +223,7 @@ def rasterize(
 
     cam = stages.Camera(x.viewmat.detach().contiguous(), x.K.detach().contiguous(), x.width,
                         x.height, x.near, x.far)  # fmt: skip
-    color, feats, depth, alpha, radii = RasterizeGaussians.apply(
+    color, feats, depth, alpha, radii, intersections, status = RasterizeGaussians.apply(
         x.means.contiguous(),
         x.quats.contiguous(),
         x.scales.contiguous(),
@@ -199,5 +233,7 @@ def rasterize(
         x.background.contiguous(),
         x.viewmat,
         cam,
+        capacity,
     )
-    return RasterOutput(color=color, features=feats, depth=depth, alpha=alpha, radii=radii)
+    return RasterOutput(color=color, features=feats, depth=depth, alpha=alpha, radii=radii,
+                        intersections=intersections, status=status)  # fmt: skip

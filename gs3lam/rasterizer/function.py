@@ -13,7 +13,8 @@ class RasterizeGaussians(torch.autograd.Function):
     """All outputs in one pass: one projection, one sort, one blend.
 
     Inputs are validated, contiguous float32 tensors on one device. Returns
-    color [H,W,3], features [H,W,C], depth [H,W,1], alpha [H,W,1], radii [N].
+    color [H,W,3], features [H,W,C], depth [H,W,1], alpha [H,W,1], radii [N], and the
+    intersection count and status (stages.TileBins).
     """
 
     @staticmethod
@@ -28,9 +29,10 @@ class RasterizeGaussians(torch.autograd.Function):
         background: torch.Tensor,
         viewmat: torch.Tensor,
         cam: stages.Camera,
+        capacity: int | None,
     ) -> tuple[torch.Tensor, ...]:
         proj = stages.project(means, quats, scales, opacities, cam, (colors, features, background))
-        bins = stages.bin_gaussians(proj, cam, (colors, features))
+        bins = stages.bin_gaussians(proj, cam, (colors, features), capacity)
         blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
         ctx.cam = cam
         ctx.proj = proj
@@ -41,9 +43,11 @@ class RasterizeGaussians(torch.autograd.Function):
         ctx.n_contrib = blended.n_contrib
         ctx.packed = blended.packed
         ctx.save_for_backward(means, quats, scales, opacities, colors, features, background)
-        ctx.mark_non_differentiable(proj.radii)
+        ctx.mark_non_differentiable(proj.radii, bins.intersections, bins.status)
         alpha = (1.0 - blended.transmittance).unsqueeze(-1)
-        return blended.color, blended.features, blended.depth.unsqueeze(-1), alpha, proj.radii
+        depth = blended.depth.unsqueeze(-1)
+        return (blended.color, blended.features, depth, alpha, proj.radii, bins.intersections,
+                bins.status)  # fmt: skip
 
     @staticmethod
     def backward(  # type: ignore[override]
@@ -52,7 +56,7 @@ class RasterizeGaussians(torch.autograd.Function):
         grad_features: torch.Tensor | None,
         grad_depth: torch.Tensor | None,
         grad_alpha: torch.Tensor | None,
-        _grad_radii: torch.Tensor | None,
+        *_not_differentiable: torch.Tensor | None,  # radii, intersections, status
     ) -> tuple[torch.Tensor | None, ...]:
         means, quats, scales, opacities, colors, features, background = ctx.saved_tensors
         cam, T = ctx.cam, ctx.transmittance
@@ -78,7 +82,8 @@ class RasterizeGaussians(torch.autograd.Function):
         )  # fmt: skip
         g3d = stages.project_backward(means, quats, scales, cam, ctx.proj, g2d)
         if not appearance:
-            return g3d.means, g3d.quats, g3d.scales, None, None, None, None, g3d.viewmat, None
+            return (g3d.means, g3d.quats, g3d.scales, None, None, None, None, g3d.viewmat, None,
+                    None)  # fmt: skip
         return (
             g3d.means,
             g3d.quats,
@@ -88,5 +93,6 @@ class RasterizeGaussians(torch.autograd.Function):
             g2d.features,
             g2d.background,
             g3d.viewmat,
+            None,
             None,
         )

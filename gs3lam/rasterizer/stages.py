@@ -46,6 +46,12 @@ class Projection:
 class TileBins:
     sorted_ids: torch.Tensor  # [n_isect] int32, front to back within each tile
     tile_starts: torch.Tensor  # [n_tiles + 1] int64
+    # 0-dim int64: the (tile, Gaussian) pairs of the call; on the device after a CUDA call
+    # given a capacity (not read, so not waited for), else on the host.
+    intersections: torch.Tensor
+    # 0-dim int32 InputStatus bits of a call given a capacity (on its device: CUDA could
+    # not check them on the host); zeros otherwise, the errors having been raised.
+    status: torch.Tensor
     # CPU only: the blend's packed records, when binning packed them (see bin_gaussians).
     packed: torch.Tensor | None = None
     # CUDA only: [n_tiles] int32, the tiles longest list first, the order the blend
@@ -137,17 +143,26 @@ def bin_gaussians(
     proj: Projection,
     cam: Camera,
     appearance: tuple[torch.Tensor, torch.Tensor] | None = None,
+    capacity: int | None = None,
 ) -> TileBins:
     """appearance: (colors, features) of the blend to come. On the CPU, binning then
     packs the blend's records on the threads its depth sort leaves idle, and checks
-    them for non-finite values on the way (ValueError)."""
+    them for non-finite values on the way (ValueError).
+
+    capacity: the most intersections the call may have, its buffers sized for them; on
+    CUDA the call then does not wait for the count (no host sync) and reports errors in
+    ``status`` instead of raising them; a count above the capacity sets OVERFLOW there
+    (the CPU, which has the count anyway, bins everything and reports the same)."""
     if proj.means2d.is_cuda:
-        return _bin_gaussians_cuda(proj, cam)
+        return _bin_gaussians_cuda(proj, cam, capacity)
     n_isect = int(proj.tiles_touched.sum())
     kw = {"device": proj.means2d.device}
+    overflow = capacity is not None and n_isect > capacity
     bins = TileBins(
         sorted_ids=torch.empty(n_isect, dtype=torch.int32, **kw),
         tile_starts=torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, **kw),
+        intersections=torch.tensor(n_isect),
+        status=torch.tensor(OVERFLOW if overflow else 0, dtype=torch.int32),
     )
     n = proj.means2d.shape[0]
     colors, features = appearance if appearance is not None else (None, None)
@@ -175,6 +190,8 @@ INPUT_STATUS_ERRORS = {
     16: "features has non-finite (NaN or infinite) entries",
     32: "background has non-finite (NaN or infinite) entries",
 }
+# Not an input error: a call given max_intersections had more (InputStatus in stage_io.h).
+OVERFLOW = 64
 
 
 def raise_for_input_status(status: int) -> None:
@@ -183,11 +200,12 @@ def raise_for_input_status(status: int) -> None:
             raise ValueError(message)
 
 
-def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
+def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> TileBins:
     """Depth sort, prefix sum, tile entries, tile sort and tile ranges on the GPU.
 
     The intersection count and the input status come back in one transfer:
-    the only host sync of a forward call. The depth sort runs before it.
+    the only host sync of a forward call. The depth sort runs before it. With a
+    capacity there is no transfer: both stay on the device (offsets[n], the status).
     """
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
@@ -200,10 +218,16 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     ids_in, depth_order = _halves(depth_ids)
     n_isect, status = c.presort_cuda(
         dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched),
-        _ptr(proj.input_status), keys_in, keys_out, ids_in, depth_order, _ptr(offsets),
-        _ptr(temp), temp.numel(),
+        -1 if capacity is None else capacity, _ptr(proj.input_status), keys_in, keys_out,
+        ids_in, depth_order, _ptr(offsets), _ptr(temp), temp.numel(),
     )  # fmt: skip
-    raise_for_input_status(status)
+    device_count = 0
+    if capacity is None:
+        raise_for_input_status(status)
+        intersections, status = torch.tensor(n_isect), torch.zeros((), dtype=torch.int32)
+    else:
+        n_isect, intersections, status = capacity, offsets[n], proj.input_status.view(())
+        device_count = intersections.data_ptr()
     sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
     # Tile keys: int32 storage, of which the native side uses 2 bytes an entry when
     # the ids fit (up to 65,535 tiles).
@@ -217,10 +241,11 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera) -> TileBins:
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
         _ptr(proj.depths), _ptr(proj.radii), depth_order, _ptr(offsets), cam.width, cam.height,
-        n_isect, *_halves(keys), *_halves(ids), _ptr(temp), sort_temp_bytes, _ptr(starts),
-        _ptr(order),
+        n_isect, device_count, *_halves(keys), *_halves(ids), _ptr(temp), sort_temp_bytes,
+        _ptr(starts), _ptr(order),
     )  # fmt: skip
-    return TileBins(sorted_ids=ids[1], tile_starts=starts, tile_order=order)
+    return TileBins(sorted_ids=ids[1], tile_starts=starts, intersections=intersections,
+                    status=status, tile_order=order)  # fmt: skip
 
 
 def blend(
@@ -239,9 +264,10 @@ def blend(
     if not colors.is_cuda and packed is None:
         packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
     size = (w, h) if colors.is_cuda else (w, h, n)
-    records = (
-        (_ptr(bins.tile_order),) if colors.is_cuda else (_ptr(packed), bins.packed is not None)
-    )
+    if colors.is_cuda:  # the status of a call given a capacity: NaN outputs unless zero
+        records = (_ptr(bins.tile_order), _ptr(bins.status) if bins.status.is_cuda else 0)
+    else:
+        records = (_ptr(packed), bins.packed is not None)
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),
@@ -260,6 +286,10 @@ def blend(
     )  # fmt: skip
     if status:  # the CPU checks the background, and the rest when it packs (see bin_gaussians)
         raise_for_input_status(status)
+    if not colors.is_cuda and int(bins.status):  # what a failed CUDA call gives
+        for t in (out.color, out.features, out.depth, out.transmittance):
+            t.fill_(float("nan"))
+        out.n_contrib.zero_()
     return out
 
 

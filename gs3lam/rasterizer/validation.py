@@ -201,6 +201,23 @@ class RasterInputs:
     far: float
 
 
+def check_capacity(max_intersections: object) -> int | None:
+    """max_intersections of rasterize(): None or an int >= 0 (not a bool)."""
+    if max_intersections is None:
+        return None
+    try:
+        if isinstance(max_intersections, bool):
+            raise TypeError
+        value = operator.index(max_intersections)  # ints, numpy ints, 0-dim int tensors
+    except TypeError:
+        raise ValueError(
+            f"max_intersections must be None or an int, got {type(max_intersections).__name__}"
+        ) from None
+    if value < 0:
+        raise ValueError(f"max_intersections must be >= 0, got {value}")
+    return value
+
+
 def check_inputs(
     means, quats, scales, opacities, colors, viewmat, K, width, height, features, background,
     near, far, means_dtypes: Sequence[torch.dtype] = (torch.float32,), check_values: bool = True,
