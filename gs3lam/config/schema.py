@@ -706,8 +706,20 @@ class RunConfig(_Section):
     )
     progress: bool = _field(True, "Show a progress bar (the CLI only).")
     log_level: LogLevel = _field("info", "Level of gs3lam's log messages.")
+    sync_free_renders: Literal["auto", "always", "never"] = _field(
+        "auto",
+        "Give the SLAM loops' renders an intersection capacity (rasterize's "
+        "max_intersections: the view's last count x intersection_margin), so that on CUDA "
+        "they do not wait for the GPU and the host queues the next work meanwhile. 'auto': "
+        "on CUDA only (the CPU gains nothing). A render that needs more is redone (tracking) "
+        "or its step skipped (mapping), and counted in metrics.json.",
+    )
+    intersection_margin: float = _field(
+        1.5, "Capacity of a sync-free render over the count its view had last time (>= 1)."
+    )
 
     def _validate(self) -> None:
+        self._at_least("intersection_margin", 1.0)
         self._require(
             "device",
             _DEVICE.fullmatch(self.device) is not None,

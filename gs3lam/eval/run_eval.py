@@ -252,6 +252,7 @@ def _run_statistics(slam, ev: Evaluation, metrics: dict, text: dict) -> None:
     cuda = [log.cuda_max_allocated_mib for log in logs if np.isfinite(log.cuda_max_allocated_mib)]
     if cuda:  # the run was on CUDA
         metrics["cuda_max_allocated_mib"] = max(cuda)
+    metrics["renders_over_capacity"] = int(sum(log.over_capacity for log in logs))
     metrics["gaussians"] = s.field.num_gaussians
     metrics["frames"] = len(s.poses)
     metrics["device"] = str(slam.device)
@@ -277,6 +278,10 @@ def _run_statistics(slam, ev: Evaluation, metrics: dict, text: dict) -> None:
         "largest over sessions of a resumed run."
     )
     text["cuda_max_allocated_mib"] = "torch.cuda.max_memory_allocated during the run, MiB."
+    text["renders_over_capacity"] = (
+        "Sync-free renders (run.sync_free_renders) that needed more intersections than their "
+        "capacity: that frame's tracking was redone, or those mapping steps skipped."
+    )
     text["gaussians"] = "Gaussians in the final map."
     text["frames"] = "Frames processed."
     text["device"] = "Device of this evaluation's renders (render_fps)."

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
+from gs3lam.slam.budget import IntersectionBudget, fold_peak
 from gs3lam.slam.field import (
     PAPER_INIT,
     InitSettings,
@@ -198,15 +199,19 @@ def mapping_loss(
     s: MappingSettings,
     ignore_index: int | None,
     constants: FrameConstants | None = None,
-) -> torch.Tensor:
-    """constants: frame_constants(frame, c2w, ...), when the caller keeps them across
+    max_intersections: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The loss and the render's intersection count (render_field).
+
+    constants: frame_constants(frame, c2w, ...), when the caller keeps them across
     iterations."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     if constants is None:
         constants = frame_constants(frame, c2w, s, field.device, ignore_index)
     inputs = field.render_inputs()
     r = render_field(field, constants.viewmat, frame.K, frame.width, frame.height,
-                     semantics=semantics, inputs=inputs)  # fmt: skip
+                     semantics=semantics, inputs=inputs,
+                     max_intersections=max_intersections)  # fmt: skip
     # The per-pixel terms (the L1 of colour, its 1 - lambda share, the L1 of depth and the
     # cross-entropy) are added per pixel and summed once: one reduction, one backward.
     color_l1 = (r.color - frame.rgb).abs().mean(-1)
@@ -224,7 +229,7 @@ def mapping_loss(
         loss = loss + depth_adaptive_scale_regularization(
             inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
         )
-    return loss
+    return loss, r.intersections
 
 
 def map_frame(
@@ -239,10 +244,14 @@ def map_frame(
     generator: torch.Generator,
     ignore_index: int | None = None,
     on_iteration: Callable[[], None] | None = None,
+    budget: IntersectionBudget | None = None,
 ) -> MappingResult:
     """`iterations` Adam steps on the SG-Field (and decoder) with the frame choice of s.
 
     on_iteration: called at every iteration boundary (iterations + 1 calls), as in tracking.
+    budget: the renders' intersection capacities (budget.py). The current frame, whose
+    view the expansion has just changed, is counted afresh by its first render; a render
+    that needed more than its capacity renders NaN, and its step is skipped.
     """
     extra = {"decoder": decoder} if decoder is not None else {}
     optimizer = make_optimizer(field, s.lrs, extra)
@@ -253,6 +262,8 @@ def map_frame(
         )
     pruned, first, last = 0, float("nan"), float("nan")
     prepared: dict[int, FrameConstants] = {}  # per choice (-1: current)
+    capacities: dict[int, int | None] = {}  # per view (frame index), for this call
+    peaks: dict[int, torch.Tensor] = {}  # per view: the most intersections with them
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
@@ -270,7 +281,18 @@ def map_frame(
             keyframes[choice].frame, keyframes[choice].c2w)  # fmt: skip
         if choice not in prepared:  # what stays the same for a frame, over the iterations
             prepared[choice] = frame_constants(frame, c2w, s, field.device, ignore_index)
-        loss = mapping_loss(field, decoder, frame, c2w, s, ignore_index, prepared[choice])
+        view = frame.index
+        if budget is not None and view not in capacities:
+            capacities[view] = None if choice < 0 else budget.capacity(view)
+        capacity = capacities.get(view)
+        loss, count = mapping_loss(field, decoder, frame, c2w, s, ignore_index, prepared[choice],
+                                   capacity)  # fmt: skip
+        if budget is not None:
+            if capacity is None:  # counted on the host: the next renders get room
+                budget.observe(view, count)
+                capacities[view] = budget.capacity(view)
+            else:
+                peaks[view] = fold_peak(peaks.get(view), count)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         # Kept on the device: reading them here would make every iteration wait.
@@ -281,8 +303,17 @@ def map_frame(
         on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
     skipped_steps = 0
-    if iterations > 0:  # the one host read of the frame
-        first, last, skipped_steps = torch.stack([first, last, skipped.to(first.dtype)]).tolist()
+    if iterations > 0:  # the one host read of the frame, with the views' intersection peaks
+        views = list(peaks)
+        scalars = [first, last, skipped.to(first.dtype)]
+        scalars += [peaks[v].to(first.device, first.dtype) for v in views]
+        host = torch.stack(scalars).tolist()
+        first, last, skipped_steps = host[:3]
+        for view, peak in zip(views, host[3:]):
+            if budget.settle(view, int(peak), capacities[view]):
+                logger.info("mapping: renders of frame %d needed up to %d intersections, more "
+                            "than their %d: those steps were skipped", view, int(peak),
+                            capacities[view])  # fmt: skip
     rolled_back = not _map_finite(field, decoder)
     if rolled_back:
         _restore(field, decoder, snapshot)

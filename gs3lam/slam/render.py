@@ -28,6 +28,8 @@ class Render:
     depth: torch.Tensor  # [H, W] sum of w_i z_i (expected depth where alpha ~ 1)
     alpha: torch.Tensor  # [H, W]
     features: torch.Tensor  # [H, W, N_sem]
+    # 0-dim int64, on the device after a render given max_intersections (RasterOutput)
+    intersections: torch.Tensor | None = None
 
 
 def render_field(
@@ -40,11 +42,13 @@ def render_field(
     detach_field: bool = False,
     semantics: bool = True,
     inputs: dict[str, torch.Tensor] | None = None,
+    max_intersections: int | None = None,
 ) -> Render:
     """Renders colour, depth, alpha and (optionally) features with one rasterizer call.
 
     detach_field: the map is frozen (tracking); only viewmat receives gradients.
     inputs: ``field.render_inputs()`` computed by the caller (reused across calls).
+    max_intersections: rasterize()'s (see budget.py): no host sync on CUDA.
     """
     if inputs is None:
         inputs = field.render_inputs()
@@ -53,7 +57,7 @@ def render_field(
     out = gs3lam.rasterize(
         inputs["means"], inputs["quats"], inputs["scales"], inputs["opacities"], inputs["colors"],
         viewmat, K, width, height, features=inputs["features"] if semantics else None,
+        max_intersections=max_intersections,
     )  # fmt: skip
-    return Render(
-        color=out.color, depth=out.depth[..., 0], alpha=out.alpha[..., 0], features=out.features
-    )
+    return Render(color=out.color, depth=out.depth[..., 0], alpha=out.alpha[..., 0],
+                  features=out.features, intersections=out.intersections)  # fmt: skip

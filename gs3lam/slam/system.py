@@ -19,6 +19,7 @@ from gs3lam.config import Config
 from gs3lam.datasets.base import RGBDSequence
 from gs3lam.device import resolve_device  # noqa: F401 - re-exported (gs3lam-run uses it)
 from gs3lam.eval.memory import cuda_max_allocated_mib, peak_rss_mib
+from gs3lam.slam.budget import IntersectionBudget
 from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.keyframes import Keyframe
@@ -56,6 +57,9 @@ class FrameLog:
     # Tracking iterations run (of the kept attempt if a lost track was retried); fewer than
     # tracking.iterations after an early stop.
     tracking_iterations: int = 0
+    # Renders that needed more intersections than their capacity (run.sync_free_renders):
+    # the frame's tracking was redone, or those mapping steps skipped.
+    over_capacity: int = 0
 
 
 @dataclass
@@ -114,6 +118,11 @@ class Slam:
         self.state = SlamState()
         self.state.generator.manual_seed(cfg.run.seed)
         self._keyframe_cache: dict[int, FrameTensors] = {}
+        sync_free = cfg.run.sync_free_renders
+        self.budget = IntersectionBudget(
+            sync_free == "always" or (sync_free == "auto" and device.type == "cuda"),
+            cfg.run.intersection_margin,
+        )
         # Optional timing hook: called with "tracking", "mapping" or "first_frame_mapping" at
         # every iteration boundary of that stage (gs3lam-bench slam uses it).
         self.iteration_hook: Callable[[str], None] | None = None
@@ -158,7 +167,7 @@ class Slam:
         result = map_frame(
             s.field, s.decoder, frame, c2w, [], self.mapping, cfg.mapping.first_frame_iterations,
             s.scene_radius, s.generator, self.sequence.ignore_index,
-            self._hook("first_frame_mapping"),
+            self._hook("first_frame_mapping"), self.budget,
         )  # fmt: skip
         return result, int(valid.sum())
 
@@ -172,6 +181,7 @@ class Slam:
         i = s.next_frame
         start = time.perf_counter()
         frame = self.frame(i)
+        overflows = self.budget.overflows
         track_loss, track_ms, track_its, added, skipped, lost = float("nan"), 0.0, 0, 0, 0, False
         if i == 0:
             mapped, added = self._initialise(frame)
@@ -188,7 +198,7 @@ class Slam:
                 mapped = map_frame(
                     s.field, s.decoder, frame, tracked.c2w, self.keyframes(), self.mapping,
                     cfg.mapping.iterations, s.scene_radius, s.generator,
-                    self.sequence.ignore_index, self._hook("mapping"),
+                    self.sequence.ignore_index, self._hook("mapping"), self.budget,
                 )  # fmt: skip
         skipped += mapped.skipped_steps
         if skipped:
@@ -212,6 +222,7 @@ class Slam:
             peak_rss_mib=peak_rss_mib(),
             cuda_max_allocated_mib=cuda_max_allocated_mib(self.device),
             skipped_steps=skipped,
+            over_capacity=self.budget.overflows - overflows,
             lost=lost,
             rolled_back=mapped.rolled_back,
             tracking_iterations=track_its,
@@ -249,7 +260,8 @@ class Slam:
         guess = predict_constant_velocity(s.poses[i - 1], prev2)
         ignore = self.sequence.ignore_index
         hook = self._hook("tracking")
-        tracked = track_frame(s.field, s.decoder, frame, guess, self.track, ignore, hook)
+        tracked = track_frame(s.field, s.decoder, frame, guess, self.track, ignore, hook,
+                              self.budget)  # fmt: skip
         skipped = tracked.skipped_steps
         reference = self._reference_loss()
         if not self._is_lost(tracked.best_loss, reference):
@@ -258,7 +270,8 @@ class Slam:
         logger.warning("frame %d: track lost (tracking loss %.4g, %.1fx the recent median %.4g); "
                        "tracking again from the pose of frame %d", i, tracked.best_loss,
                        tracked.best_loss / reference, reference, good)  # fmt: skip
-        retry = track_frame(s.field, s.decoder, frame, s.poses[good], self.track, ignore, hook)
+        retry = track_frame(s.field, s.decoder, frame, s.poses[good], self.track, ignore, hook,
+                            self.budget)  # fmt: skip
         skipped += retry.skipped_steps
         best = retry if retry.best_loss < tracked.best_loss else tracked
         lost = self._is_lost(best.best_loss, reference)

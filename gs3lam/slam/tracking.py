@@ -3,18 +3,22 @@ is optimised against the frozen SG-Field through the rasterizer's pose gradient.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 
+from gs3lam.slam.budget import IntersectionBudget, fold_peak
 from gs3lam.slam.field import SGField
 from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import SemanticDecoder, render_field
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -80,12 +84,16 @@ def tracking_loss(
     ignore_index: int | None,
     inputs: dict[str, torch.Tensor] | None = None,
     labels: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """inputs: the field's detached render inputs; labels: the frame's semantic targets on
+    max_intersections: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The loss and the render's intersection count (render_field).
+
+    inputs: the field's detached render inputs; labels: the frame's semantic targets on
     its valid depth (semantic_targets); both when the caller has them already."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     r = render_field(field, viewmat, frame.K, frame.width, frame.height, detach_field=True,
-                     semantics=semantics, inputs=inputs)  # fmt: skip
+                     semantics=semantics, inputs=inputs,
+                     max_intersections=max_intersections)  # fmt: skip
     depth_error = (r.depth - frame.depth).abs()
     with torch.no_grad():
         mask = observed_mask(r.alpha, r.depth, frame.depth, s.tau_obs, s.depth_outlier_factor,
@@ -101,7 +109,7 @@ def tracking_loss(
         ce = semantic_cross_entropy(logits, labels)
         weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
         per_pixel = torch.add(per_pixel, ce, alpha=weight)
-    return torch.where(mask, per_pixel, 0.0).sum()
+    return torch.where(mask, per_pixel, 0.0).sum(), r.intersections
 
 
 def track_frame(
@@ -112,6 +120,7 @@ def track_frame(
     s: TrackingSettings,
     ignore_index: int | None = None,
     on_iteration: Callable[[], None] | None = None,
+    budget: IntersectionBudget | None = None,
 ) -> TrackingResult:
     """Adam on the world-to-camera quaternion and translation; keeps the best pose.
 
@@ -120,7 +129,37 @@ def track_frame(
     stop_window iterations). on_iteration: called at every
     iteration boundary (before the first iteration, between iterations, after
     the last), e.g. by gs3lam-bench to time each iteration.
+
+    budget: the renders' intersection capacities (budget.py), from the last counted
+    view until this frame has a count; a frame whose renders needed more than their
+    capacity is tracked again, with the capacity its count gives.
     """
+    capacity = None if budget is None else budget.capacity(frame.index, nearby=True)
+    result, peak, capacity = _track(field, decoder, frame, c2w_init, s, ignore_index,
+                                    on_iteration, budget, capacity)  # fmt: skip
+    if budget is not None and peak is not None and budget.settle(frame.index, peak, capacity):
+        logger.info("frame %d: %d intersections, more than the %d its renders had room for: "
+                    "tracked again", frame.index, peak, capacity)  # fmt: skip
+        capacity = budget.capacity(frame.index)
+        result, peak, capacity = _track(field, decoder, frame, c2w_init, s, ignore_index,
+                                        on_iteration, budget, capacity)  # fmt: skip
+        budget.settle(frame.index, peak, capacity)
+    return result
+
+
+def _track(
+    field: SGField,
+    decoder: SemanticDecoder | None,
+    frame: FrameTensors,
+    c2w_init: torch.Tensor,
+    s: TrackingSettings,
+    ignore_index: int | None,
+    on_iteration: Callable[[], None] | None,
+    budget: IntersectionBudget | None,
+    capacity: int | None,
+) -> tuple[TrackingResult, int | None, int | None]:
+    """track_frame's loop; also returns the most intersections of its renders (None
+    when none was made) and the capacity they had (None: rendered with the sync)."""
     w2c = invert_rigid(c2w_init.to(torch.float64))
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
@@ -135,6 +174,7 @@ def track_frame(
     first_loss = torch.full((), float("nan"), device=field.device)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     window_start_loss = best_loss.clone()  # inf: the first window always counts as progress
+    peak = None  # the most intersections of the renders given `capacity`, on the device
     ran = 0
     start = time.perf_counter()
     try:
@@ -148,7 +188,15 @@ def track_frame(
             if on_iteration is not None:
                 on_iteration()
             viewmat = pose_matrix(quat, trans)
-            loss = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs, labels)
+            loss, count = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs,
+                                        labels, capacity)  # fmt: skip
+            if budget is not None:
+                if capacity is None:  # counted on the host: the next renders get room
+                    budget.observe(frame.index, count)
+                    capacity = budget.capacity(frame.index)
+                    peak = count
+                else:
+                    peak = fold_peak(peak, count)
             value = loss.detach()
             if it == 0:
                 first_loss = value
@@ -173,13 +221,16 @@ def track_frame(
     finally:
         if decoder is not None:
             decoder.requires_grad_(True)
-    # The one host read of the frame: the pose (kept on the host, like frame 0's) and the losses.
+    # The one host read of the frame: the pose (kept on the host, like frame 0's), the
+    # losses and the intersection peak.
     c2w_best = invert_rigid(pose_matrix(best_pose[:4], best_pose[4:]).to(torch.float64))
-    scalars = torch.stack([best_loss, first_loss, skipped.to(best_loss.dtype)]).to(torch.float64)
-    host = torch.cat([c2w_best.reshape(-1), scalars]).tolist()
-    best_value, first_value, skipped_value = host[16:]
+    scalars = [best_loss, first_loss, skipped.to(best_loss.dtype)]
+    if peak is not None:
+        scalars.append(peak.to(best_loss.device, best_loss.dtype))
+    host = torch.cat([c2w_best.reshape(-1), torch.stack(scalars).to(torch.float64)]).tolist()
+    best_value, first_value, skipped_value = host[16:19]
     elapsed = time.perf_counter() - start
-    return TrackingResult(
+    result = TrackingResult(
         c2w=torch.tensor(host[:16], dtype=torch.float64).reshape(4, 4),
         best_loss=best_value,
         first_loss=first_value,
@@ -187,6 +238,7 @@ def track_frame(
         skipped_steps=int(skipped_value),
         iterations=ran,
     )
+    return result, None if peak is None else int(host[19]), capacity
 
 
 def step_if_finite(

@@ -9,8 +9,12 @@ import torch
 
 from gs3lam.config import Config, load_config
 from gs3lam.datasets.demo import DemoScene
+from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.frame import FrameTensors
+from gs3lam.slam.mapping import map_frame
 from gs3lam.slam.pose import quat_to_rotmat
+from gs3lam.slam.render import SemanticDecoder
+from gs3lam.slam.settings import mapping_settings
 
 CPU = torch.device("cpu")
 
@@ -28,6 +32,24 @@ def demo_config(*overrides: str) -> Config:
 
 def frame_tensors(scene: DemoScene, i: int = 0) -> FrameTensors:
     return FrameTensors.from_frame(scene[i], scene.K, CPU)
+
+
+def mapped_demo_frame(iterations: int):
+    """Demo frame 0 (64x48) as a map: one Gaussian per pixel, then `iterations` mapping
+    iterations with the demo config. Returns (field, decoder, frame, cfg, ignore_index,
+    scene_radius)."""
+    scene = demo_scene(1, 64, 48)
+    frame = frame_tensors(scene, 0)
+    cfg = demo_config()
+    gen = torch.Generator().manual_seed(0)
+    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
+                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
+    torch.manual_seed(0)
+    decoder = SemanticDecoder(16, scene.num_classes)
+    radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
+    map_frame(field, decoder, frame, frame.gt_c2w, [], mapping_settings(cfg), iterations, radius,
+              gen, scene.ignore_index)  # fmt: skip
+    return field, decoder, frame, cfg, scene.ignore_index, radius
 
 
 def rotation_about(axis, degrees: float) -> torch.Tensor:

@@ -22,14 +22,13 @@ import gs3lam.slam.system as system
 import gs3lam.slam.tracking as tracking
 from gs3lam.config import ConfigError
 from gs3lam.datasets.demo import DemoScene
-from gs3lam.slam.field import SGField, gaussians_from_pixels
+from gs3lam.slam.field import SGField
 from gs3lam.slam.mapping import cap_mask, map_frame
-from gs3lam.slam.render import SemanticDecoder
 from gs3lam.slam.settings import mapping_settings, tracking_settings
 from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame
 
-from .helpers import CPU, demo_config, demo_scene, frame_tensors, perturb_pose
+from .helpers import CPU, demo_config, mapped_demo_frame, perturb_pose
 
 NAN = float("nan")
 
@@ -48,13 +47,14 @@ class NanGradient(torch.autograd.Function):
 
 
 def faulty(fn, fault, at: set[int]):
-    """fn, with fault(loss, args) applied on the calls whose index is in `at`."""
+    """fn (a loss function returning (loss, intersections)), with fault(loss, args)
+    applied on the calls whose index is in `at`."""
     calls = {"n": 0}
 
     def wrapped(*args, **kwargs):
-        loss = fn(*args, **kwargs)
+        loss, intersections = fn(*args, **kwargs)
         n, calls["n"] = calls["n"], calls["n"] + 1
-        return fault(loss, args) if n in at else loss
+        return (fault(loss, args) if n in at else loss), intersections
 
     return wrapped
 
@@ -74,18 +74,7 @@ def nan_grad_through_scales(loss, args):
 
 @pytest.fixture(scope="module")
 def mapped():
-    scene = demo_scene(1, 64, 48)
-    frame = frame_tensors(scene, 0)
-    cfg = demo_config()
-    gen = torch.Generator().manual_seed(0)
-    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
-                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
-    torch.manual_seed(0)
-    decoder = SemanticDecoder(16, scene.num_classes)
-    radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
-    map_frame(field, decoder, frame, frame.gt_c2w, [], mapping_settings(cfg), 60, radius, gen,
-              scene.ignore_index)  # fmt: skip
-    return field, decoder, frame, cfg, scene.ignore_index, radius
+    return mapped_demo_frame(60)
 
 
 def track(mapped, **changes):

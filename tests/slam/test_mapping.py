@@ -33,7 +33,7 @@ def new_decoder(num_classes: int) -> SemanticDecoder:
 
 def loss_at(field, decoder, frame, s, ignore) -> float:
     with torch.no_grad():
-        return float(mapping_loss(field, decoder, frame, frame.gt_c2w, s, ignore))
+        return float(mapping_loss(field, decoder, frame, frame.gt_c2w, s, ignore)[0])
 
 
 @pytest.fixture(scope="module")

@@ -17,11 +17,8 @@ import dataclasses
 import pytest
 import torch
 
-from gs3lam.slam.field import SGField, gaussians_from_pixels
-from gs3lam.slam.mapping import map_frame
 from gs3lam.slam.pose import invert_rigid
-from gs3lam.slam.render import SemanticDecoder
-from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.settings import tracking_settings
 from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame, tracking_loss
 
@@ -29,7 +26,7 @@ from .helpers import (
     CPU,
     demo_config,
     demo_scene,
-    frame_tensors,
+    mapped_demo_frame,
     perturb_pose,
     pose_error,
     rotation_about,
@@ -42,18 +39,7 @@ TRACK_ITERATIONS = 80
 @pytest.fixture(scope="module")
 def mapped():
     """(field, decoder, frame, cfg, ignore_index) of a well-mapped frame 0."""
-    scene = demo_scene(1, 64, 48)
-    frame = frame_tensors(scene, 0)
-    cfg = demo_config()
-    gen = torch.Generator().manual_seed(0)
-    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
-                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
-    torch.manual_seed(0)
-    decoder = SemanticDecoder(16, scene.num_classes)
-    radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
-    map_frame(field, decoder, frame, frame.gt_c2w, [], mapping_settings(cfg), MAP_ITERATIONS,
-              radius, gen, scene.ignore_index)  # fmt: skip
-    return field, decoder, frame, cfg, scene.ignore_index
+    return mapped_demo_frame(MAP_ITERATIONS)[:5]
 
 
 def settings(cfg, **changes):
@@ -147,7 +133,7 @@ def test_the_returned_pose_is_the_best_evaluated_one(mapped):
         with torch.no_grad():
             losses[keep_best] = (
                 result.best_loss,
-                float(tracking_loss(field, decoder, frame, viewmat, s, ignore)),
+                float(tracking_loss(field, decoder, frame, viewmat, s, ignore)[0]),
             )
     best, at_returned = losses[True]
     assert at_returned == pytest.approx(best, rel=1e-3)

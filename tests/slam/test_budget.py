@@ -1,0 +1,150 @@
+"""Sync-free renders of the SLAM loops (run.sync_free_renders, slam/budget.py): every
+render after a view's first is given its last count x margin as its intersection
+capacity. The CPU follows the same capacity semantics as CUDA (a render over its capacity
+is NaN), so these tests run the whole logic on the CPU: the same results as renders
+without capacities, and a render over its capacity redone (tracking) or its step skipped
+(mapping)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from gs3lam.datasets.demo import DemoScene
+from gs3lam.slam import tracking
+from gs3lam.slam.budget import IntersectionBudget
+from gs3lam.slam.field import SGField
+from gs3lam.slam.keyframes import Keyframe
+from gs3lam.slam.mapping import map_frame
+from gs3lam.slam.render import SemanticDecoder
+from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.system import Slam
+from gs3lam.slam.tracking import track_frame
+
+from .helpers import CPU, demo_config, demo_scene, frame_tensors, mapped_demo_frame, perturb_pose
+
+
+def test_budget_capacities():
+    b = IntersectionBudget(True, margin=1.5)
+    assert b.capacity(3) is None  # never counted: render with the sync
+    assert b.observe(3, torch.tensor(1000))
+    assert b.capacity(3) == 1500
+    assert b.capacity(4) is None and b.capacity(4, nearby=True) == 1500
+    assert not b.settle(4, 1200, 1500) and b.capacity(4) == 1800 and b.overflows == 0
+    assert b.settle(4, 2000, 1800) and b.overflows == 1 and b.capacity(4) == 3000
+    assert b.capacity(5, nearby=True) == 3000  # the view counted last
+    off = IntersectionBudget(False)
+    off.observe(3, torch.tensor(10))
+    assert off.capacity(3) is None
+    with pytest.raises(ValueError, match="margin"):
+        IntersectionBudget(True, margin=0.9)
+
+
+@pytest.fixture(scope="module")
+def mapped():
+    return mapped_demo_frame(60)
+
+
+def track(mapped, budget=None):
+    field, decoder, frame, cfg, ignore, _ = mapped
+    s = dataclasses.replace(tracking_settings(cfg), iterations=10)
+    start = perturb_pose(frame.gt_c2w, 0.01, 0.5, 0)
+    return track_frame(field, decoder, frame, start, s, ignore, budget=budget)
+
+
+def capacities_seen(monkeypatch) -> list:
+    """Records the max_intersections of every tracking render."""
+    seen = []
+    real = tracking.tracking_loss
+
+    def spy(*args, **kwargs):
+        seen.append(args[8] if len(args) > 8 else kwargs.get("max_intersections"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tracking, "tracking_loss", spy)
+    return seen
+
+
+def test_tracking_with_capacities_is_tracking_without(mapped, monkeypatch):
+    plain = track(mapped)
+    seen = capacities_seen(monkeypatch)
+    budget = IntersectionBudget(True, 1.5)
+    result = track(mapped, budget)
+    assert torch.equal(result.c2w, plain.c2w) and result.best_loss == plain.best_loss
+    # The first render counts the view (with the sync); the rest get 1.5 x that count.
+    count = budget.counts[mapped[2].index]
+    assert seen[0] is None and all(c is not None and c >= count for c in seen[1:])
+    assert budget.overflows == 0
+
+
+def test_tracking_over_capacity_is_redone(mapped, monkeypatch):
+    plain = track(mapped)
+    seen = capacities_seen(monkeypatch)
+    budget = IntersectionBudget(True, 1.5)
+    budget.observe(-5, torch.tensor(10))  # a "previous frame" with far fewer intersections
+    result = track(mapped, budget)
+    assert budget.overflows == 1
+    assert seen[0] == 15 and len(seen) == 20  # every render of the first try failed
+    assert seen[10] > 15  # the second try has the room its count gives
+    # The failed try left nothing behind: the same pose as tracking without capacities.
+    assert torch.equal(result.c2w, plain.c2w) and result.skipped_steps == 0
+
+
+def map_once(mapped, budget, keyframe_count: int | None):
+    """Frame 1 mapped with frame 0 as a keyframe (RSKM: every other iteration)."""
+    field, decoder, frame0, cfg, ignore, radius = mapped
+    field = SGField({k: v.detach().clone() for k, v in field.params.items()})
+    scene = demo_scene(2, 64, 48)
+    frame1 = frame_tensors(scene, 1)
+    if keyframe_count is not None:
+        budget.observe(frame0.index, torch.tensor(keyframe_count))
+    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=())
+    gen = torch.Generator().manual_seed(1)
+    torch.manual_seed(0)
+    dec = SemanticDecoder(16, scene.num_classes)
+    dec.load_state_dict(decoder.state_dict())
+    return map_frame(field, dec, frame1, frame1.gt_c2w, [Keyframe(frame0, frame0.gt_c2w)], s, 10,
+                     radius, gen, ignore, budget=budget), field  # fmt: skip
+
+
+def test_mapping_with_capacities_is_mapping_without(mapped):
+    plain, plain_field = map_once(mapped, None, None)
+    budget = IntersectionBudget(True, 1.5)
+    result, field = map_once(mapped, budget, 10**6)
+    assert result.last_loss == plain.last_loss and result.skipped_steps == 0
+    for k, v in field.params.items():
+        assert torch.equal(v, plain_field.params[k]), k
+    assert budget.overflows == 0 and set(budget.counts) == {0, 1}
+    assert budget.counts[0] < 10**6  # the keyframe's real count replaced the stale one
+
+
+def test_mapping_renders_over_capacity_skip_their_steps(mapped):
+    budget = IntersectionBudget(True, 1.5)
+    result, field = map_once(mapped, budget, 10)  # the keyframe's renders cannot fit
+    assert budget.overflows == 1  # one view failed (all its renders)
+    assert result.skipped_steps == 5  # RSKM with t_opt=2: 5 of 10 iterations on the keyframe
+    assert all(bool(torch.isfinite(v).all()) for v in field.params.values())
+    assert budget.capacity(0) > 15  # the next mapping gets the room its count gives
+
+
+def test_a_slam_run_with_sync_free_renders_is_the_run_without():
+    overrides = ("mapping.first_frame_iterations=20", "tracking.iterations=6",
+                 "mapping.iterations=6", "mapping.keyframe_every=2")  # fmt: skip
+
+    def run(mode: str) -> Slam:
+        scene = DemoScene(num_frames=4, width=64, height=48)
+        slam = Slam(demo_config(*overrides, f"run.sync_free_renders={mode}"), scene, CPU)
+        slam.run()
+        return slam
+
+    on, off = run("always"), run("never")
+    assert on.budget.enabled and not off.budget.enabled
+    for a, b in zip(on.state.poses, off.state.poses):
+        assert torch.equal(a, b)
+    for k, v in on.state.field.params.items():
+        assert torch.equal(v, off.state.field.params[k]), k
+    assert sum(log.over_capacity for log in on.state.logs) == 0
+    auto = Slam(demo_config(), DemoScene(num_frames=1, width=8, height=8), CPU)
+    assert not auto.budget.enabled  # 'auto': on CUDA only
