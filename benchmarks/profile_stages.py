@@ -69,6 +69,10 @@ def main() -> None:
     bins, res["bin (scan, sync, keys, sort, ranges)"] = timed(
         lambda: stages.bin_gaussians(proj, cam)
     )
+    count = int(bins.intersections)
+    _, res["bin, given the count (no sync)"] = timed(
+        lambda: stages.bin_gaussians(proj, cam, capacity=count)
+    )
     bl, res["blend"] = timed(
         lambda: stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
     )
@@ -93,6 +97,15 @@ def main() -> None:
         for _ in range(a.iters):
             gs3lam.rasterize(**kw)
         res["host ms per forward call (incl. sync)"] = 1e3 * (time.perf_counter() - t) / a.iters
+        _, res["rasterize() forward, no sync"] = timed(
+            lambda: gs3lam.rasterize(**kw, max_intersections=count)
+        )
+        t = time.perf_counter()
+        for _ in range(a.iters):
+            gs3lam.rasterize(**kw, max_intersections=count)
+        res["host ms per forward call, no sync"] = 1e3 * (time.perf_counter() - t) / a.iters
+        if cuda:
+            torch.cuda.synchronize()
     if a.kernels and cuda:
         print_kernel_table(kw, a.iters)
     res["intersections"] = int(bins.sorted_ids.numel())

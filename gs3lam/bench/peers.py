@@ -101,6 +101,24 @@ def gs3lam_backend() -> Backend:
     )
 
 
+def sync_free_backend() -> Backend:
+    """gs3lam.rasterize given the scene's intersection count as max_intersections: on CUDA
+    no call waits for the GPU (what the SLAM loops do, run.sync_free_renders)."""
+
+    def make(scene: BoxRoomScene) -> RasterizeFn:
+        import gs3lam
+
+        with torch.no_grad():
+            count = int(gs3lam.rasterize(**scene.as_kwargs(), near=NEAR_PLANE).intersections)
+        return functools.partial(gs3lam.rasterize, near=NEAR_PLANE, max_intersections=count)
+
+    return Backend(
+        "gs3lam-nosync",
+        "gs3lam.rasterize(max_intersections=count): no host sync",
+        make,
+    )
+
+
 def reference_backend(max_elements: int) -> Backend:
     def make(scene: BoxRoomScene) -> RasterizeFn:
         elements = scene.num_gaussians * scene.width * scene.height
@@ -303,7 +321,7 @@ def _import_peer(module_name: str) -> Any:
         raise PeerUnavailable(f"import failed: {type(exc).__name__}: {exc}") from None
 
 
-PEER_NAMES = ("splatam", "gsplat", "reference")
+PEER_NAMES = ("splatam", "gsplat", "reference", "gs3lam-nosync")
 
 
 def peer_backend(name: str, reference_max_elements: int) -> Backend:
@@ -313,4 +331,6 @@ def peer_backend(name: str, reference_max_elements: int) -> Backend:
         return gsplat_backend()
     if name == "reference":
         return reference_backend(reference_max_elements)
+    if name == "gs3lam-nosync":
+        return sync_free_backend()
     raise ValueError(f"unknown peer {name!r}; choose from {', '.join(PEER_NAMES)}")

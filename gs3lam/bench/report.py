@@ -48,14 +48,14 @@ def _finite(value: Any) -> Any:
 # raster
 
 RASTER_HEADER = (
-    f"{'backend':<10} {'N':>10} {'res':>10} {'fwd ms':>9} {'p10-p90':>15} {'FPS':>8} "
+    f"{'backend':<13} {'N':>10} {'res':>10} {'fwd ms':>9} {'p10-p90':>15} {'FPS':>8} "
     f"{'fwd+bwd ms':>10} {'p10-p90':>15} {'peak MiB':>9} {'img diff':>9} {'gs3lam x':>13}"
 )
 
 
 def raster_row_text(row: dict[str, Any]) -> str:
     res = f"{row['width']}x{row['height']}"
-    head = f"{row['backend']:<10} {row['n']:>10,} {res:>10} "
+    head = f"{row['backend']:<13} {row['n']:>10,} {res:>10} "
     if row.get("status") != "ok":
         return head + str(row.get("status"))
     fwd, both = row["forward"], row["forward_backward"]

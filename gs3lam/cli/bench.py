@@ -25,7 +25,7 @@ from gs3lam.bench.environment import describe, environment_info
 from gs3lam.bench.image_check import DEFAULT_MEAN_TOLERANCE, DEFAULT_OUTLIER_FRACTION
 from gs3lam.bench.peers import PEER_NAMES, peer_backend
 
-DEFAULT_PEERS = ("splatam", "gsplat")
+DEFAULT_PEERS = ("gs3lam-nosync", "splatam", "gsplat")
 # The dense reference holds several [N, H, W] tensors, a few GB in all at 25M elements.
 DEFAULT_REFERENCE_MAX_ELEMENTS = 25_000_000
 # Per device: Gaussian counts, resolutions, warm-up calls, timed calls.
@@ -142,7 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=PEER_NAMES,
         default=list(DEFAULT_PEERS),
         help="peers to compare with when installed; 'reference' is gs3lam's dense "
-        "pure-PyTorch renderer (default: splatam gsplat; --peers alone: none)",
+        "pure-PyTorch renderer, 'gs3lam-nosync' gs3lam given the scene's intersection "
+        "count (max_intersections: no host sync) (default: gs3lam-nosync splatam gsplat; "
+        "--peers alone: none)",
     )
     r.add_argument(
         "--reference-max-elements",

@@ -229,3 +229,14 @@ def test_a_mirrored_principal_point_is_caught(fake_peers, monkeypatch):
     ours = gs3lam.rasterize(**scene.as_kwargs(), near=NEAR_PLANE).color
     theirs = splatam_backend().make(scene)(**scene.as_kwargs()).color
     assert not compare_images(ours, theirs).passed
+
+
+def test_the_sync_free_variant_renders_our_image_within_its_capacity():
+    rows = by_backend(run_raster_benchmark(settings(), [peers.sync_free_backend()]))
+    row = rows["gs3lam-nosync"]
+    assert row["status"] == "ok"
+    assert row["image_check"]["passed"] and row["image_check"]["max_abs"] == 0.0
+    scene = benchmark_scene(make_boxroom(3000, 64, 48, 16, seed=0, device=CPU))
+    fn = peers.sync_free_backend().make(scene)
+    out = fn(**scene.as_kwargs())
+    assert fn.keywords["max_intersections"] == int(out.intersections) and int(out.status) == 0
