@@ -717,6 +717,12 @@ class RunConfig(_Section):
     intersection_margin: float = _field(
         1.5, "Capacity of a sync-free render over the count its view had last time (>= 1)."
     )
+    cuda_graphs: bool = _field(
+        False,
+        "Replay each frame's tracking iterations, after two eager ones, as one CUDA graph "
+        "(one launch per iteration instead of a few hundred). Needs sync-free renders; "
+        "a capture that fails falls back to eager with a warning.",
+    )
 
     def _validate(self) -> None:
         self._at_least("intersection_margin", 1.0)

@@ -28,13 +28,13 @@ class RasterOutput:
         alpha: [H, W, 1] float32, sum_i w_i = 1 - T, in [0, 1).
         radii: [N] int32 screen-space radius in pixels (3 sigma of the dilated 2D
             covariance, rounded up), 0 where the Gaussian was culled. Not differentiable.
-        intersections: 0-dim int64, the (tile, Gaussian) pairs the call had. On the host,
-            except after a CUDA call given ``max_intersections``: then on the GPU, and
-            reading it waits for the call.
-        status: 0-dim int32, 0 unless a call given ``max_intersections`` failed (more
-            intersections than that, or a non-finite input that a call without it would
-            have raised ValueError for); such a call's float outputs are NaN.
-            :meth:`raise_for_status` reads it.
+        intersections: the (tile, Gaussian) pairs the call had: an int, or after a call
+            given ``max_intersections`` a 0-dim int64 tensor on its device (on CUDA,
+            reading it waits for the call).
+        status: 0, or after a call given ``max_intersections`` a 0-dim int32 tensor on
+            its device, nonzero if the call failed (more intersections than that, or a
+            non-finite input that a call without it would have raised ValueError for);
+            such a call's float outputs are NaN. :meth:`raise_for_status` reads it.
     """
 
     color: torch.Tensor  # [H, W, 3] sum_i w_i c_i + T * background
@@ -43,8 +43,8 @@ class RasterOutput:
     alpha: torch.Tensor  # [H, W, 1] sum_i w_i = 1 - T
     radii: torch.Tensor  # [N] int32 screen radius in pixels, 0 where culled
     # None from the dense reference renderer, which has neither.
-    intersections: torch.Tensor | None = None  # 0-dim int64 (tile, Gaussian) pairs
-    status: torch.Tensor | None = None  # 0-dim int32, nonzero: a max_intersections call failed
+    intersections: int | torch.Tensor | None = None  # (tile, Gaussian) pairs
+    status: int | torch.Tensor | None = None  # nonzero: a max_intersections call failed
 
     def raise_for_status(self) -> None:
         """Raises what a call given ``max_intersections`` could not: RuntimeError when

@@ -14,7 +14,8 @@ class RasterizeGaussians(torch.autograd.Function):
 
     Inputs are validated, contiguous float32 tensors on one device. Returns
     color [H,W,3], features [H,W,C], depth [H,W,1], alpha [H,W,1], radii [N], and the
-    intersection count and status (stages.TileBins).
+    intersection count and status (stages.TileBins: ints, or 0-dim tensors that no
+    gradient reaches).
     """
 
     @staticmethod
@@ -43,7 +44,7 @@ class RasterizeGaussians(torch.autograd.Function):
         ctx.n_contrib = blended.n_contrib
         ctx.packed = blended.packed
         ctx.save_for_backward(means, quats, scales, opacities, colors, features, background)
-        ctx.mark_non_differentiable(proj.radii, bins.intersections, bins.status)
+        ctx.mark_non_differentiable(proj.radii)
         alpha = (1.0 - blended.transmittance).unsqueeze(-1)
         depth = blended.depth.unsqueeze(-1)
         return (blended.color, blended.features, depth, alpha, proj.radii, bins.intersections,

@@ -46,12 +46,11 @@ class Projection:
 class TileBins:
     sorted_ids: torch.Tensor  # [n_isect] int32, front to back within each tile
     tile_starts: torch.Tensor  # [n_tiles + 1] int64
-    # 0-dim int64: the (tile, Gaussian) pairs of the call; on the device after a CUDA call
-    # given a capacity (not read, so not waited for), else on the host.
-    intersections: torch.Tensor
-    # 0-dim int32 InputStatus bits of a call given a capacity (on its device: CUDA could
-    # not check them on the host); zeros otherwise, the errors having been raised.
-    status: torch.Tensor
+    # The (tile, Gaussian) pairs of the call, and its InputStatus bits (0: the errors of a
+    # call without a capacity are raised): ints, except for a call given a capacity, 0-dim
+    # tensors on its device (CUDA did not wait for them).
+    intersections: int | torch.Tensor
+    status: int | torch.Tensor
     # CPU only: the blend's packed records, when binning packed them (see bin_gaussians).
     packed: torch.Tensor | None = None
     # CUDA only: [n_tiles] int32, the tiles longest list first, the order the blend
@@ -161,8 +160,8 @@ def bin_gaussians(
     bins = TileBins(
         sorted_ids=torch.empty(n_isect, dtype=torch.int32, **kw),
         tile_starts=torch.empty(num_tiles(cam.width, cam.height) + 1, dtype=torch.int64, **kw),
-        intersections=torch.tensor(n_isect),
-        status=torch.tensor(OVERFLOW if overflow else 0, dtype=torch.int32),
+        intersections=n_isect if capacity is None else torch.tensor(n_isect),
+        status=0 if capacity is None else torch.tensor(OVERFLOW * overflow, dtype=torch.int32),
     )
     n = proj.means2d.shape[0]
     colors, features = appearance if appearance is not None else (None, None)
@@ -224,7 +223,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     device_count = 0
     if capacity is None:
         raise_for_input_status(status)
-        intersections, status = torch.tensor(n_isect), torch.zeros((), dtype=torch.int32)
+        intersections, status = n_isect, 0
     else:
         n_isect, intersections, status = capacity, offsets[n], proj.input_status.view(())
         device_count = intersections.data_ptr()
@@ -265,7 +264,8 @@ def blend(
         packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
     size = (w, h) if colors.is_cuda else (w, h, n)
     if colors.is_cuda:  # the status of a call given a capacity: NaN outputs unless zero
-        records = (_ptr(bins.tile_order), _ptr(bins.status) if bins.status.is_cuda else 0)
+        status_ptr = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
+        records = (_ptr(bins.tile_order), status_ptr)
     else:
         records = (_ptr(packed), bins.packed is not None)
     out = Blended(
@@ -286,7 +286,8 @@ def blend(
     )  # fmt: skip
     if status:  # the CPU checks the background, and the rest when it packs (see bin_gaussians)
         raise_for_input_status(status)
-    if not colors.is_cuda and int(bins.status):  # what a failed CUDA call gives
+    if not colors.is_cuda and isinstance(bins.status, torch.Tensor) and bins.status:
+        # What a CUDA call over its capacity gives.
         for t in (out.color, out.features, out.depth, out.transmittance):
             t.fill_(float("nan"))
         out.n_contrib.zero_()

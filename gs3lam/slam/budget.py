@@ -35,10 +35,10 @@ class IntersectionBudget:
             count = self.counts[self.last_view]
         return None if count is None else math.ceil(count * self.margin)
 
-    def observe(self, view: int, intersections: torch.Tensor) -> bool:
-        """Keeps a count read on the host (a render without a capacity gives one for
-        free); returns False, keeping nothing, for one still on the device."""
-        if intersections.is_cuda:
+    def observe(self, view: int, intersections: int | torch.Tensor) -> bool:
+        """Keeps a count known on the host (a render without a capacity gives an int);
+        returns False, keeping nothing, for one still on the GPU."""
+        if isinstance(intersections, torch.Tensor) and intersections.is_cuda:
             return False
         self.counts[view] = int(intersections)
         self.last_view = view
@@ -55,5 +55,6 @@ class IntersectionBudget:
 
 
 def fold_peak(peak: torch.Tensor | None, intersections: torch.Tensor) -> torch.Tensor:
-    """The running maximum of a view's counts on the device (one op, no host read)."""
+    """The running maximum of a view's counts (0-dim tensors of renders given a capacity)
+    on their device: one op, no host read."""
     return intersections if peak is None else torch.maximum(peak, intersections)

@@ -24,6 +24,7 @@ def tracking_settings(cfg: Config) -> TrackingSettings:
         stop_tolerance=t.stop_tolerance,
         stop_window=t.stop_window,
         normalize_ce=cfg.semantics.normalize_ce,
+        cuda_graph=cfg.run.cuda_graphs,
     )
 
 

@@ -10,10 +10,11 @@ from dataclasses import dataclass
 
 import torch
 
-from gs3lam.slam.budget import IntersectionBudget, fold_peak
+from gs3lam.slam.budget import IntersectionBudget
 from gs3lam.slam.field import SGField
 from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
+from gs3lam.slam.graphs import GraphedLoop
 from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import SemanticDecoder, render_field
@@ -38,6 +39,9 @@ class TrackingSettings:
     # than stop_tolerance (a fraction) since the last check; 0 = run all iterations.
     stop_tolerance: float = 0.0
     stop_window: int = 20
+    # Replay each frame's iterations, after two eager ones, as one CUDA graph (graphs.py);
+    # needs sync-free renders (an IntersectionBudget), else ignored.
+    cuda_graph: bool = False
 
 
 @dataclass(frozen=True)
@@ -169,12 +173,14 @@ def _track(
     )
     if decoder is not None:
         decoder.requires_grad_(False)
+    # The loop's state, updated in place by every iteration, so that an iteration can be
+    # replayed as a CUDA graph (graphs.py).
     best_pose = torch.cat([quat, trans]).detach()  # [7]: quaternion, translation
     best_loss = torch.full((), float("inf"), device=field.device)
     first_loss = torch.full((), float("nan"), device=field.device)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
+    peak = torch.zeros((), dtype=torch.int64, device=field.device)  # most intersections
     window_start_loss = best_loss.clone()  # inf: the first window always counts as progress
-    peak = None  # the most intersections of the renders given `capacity`, on the device
     ran = 0
     start = time.perf_counter()
     try:
@@ -184,9 +190,9 @@ def _track(
         labels = None
         if frame.labels is not None:
             labels = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
-        for it in range(s.iterations):
-            if on_iteration is not None:
-                on_iteration()
+
+        def iteration() -> torch.Tensor:
+            nonlocal capacity
             viewmat = pose_matrix(quat, trans)
             loss, count = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs,
                                         labels, capacity)  # fmt: skip
@@ -194,22 +200,30 @@ def _track(
                 if capacity is None:  # counted on the host: the next renders get room
                     budget.observe(frame.index, count)
                     capacity = budget.capacity(frame.index)
-                    peak = count
-                else:
-                    peak = fold_peak(peak, count)
+                peak.clamp_(min=count)  # an int, or a tensor on peak's device
             value = loss.detach()
-            if it == 0:
-                first_loss = value
             with torch.no_grad():
                 pose = torch.cat([quat, trans])  # the pose of this loss
-            finite = torch.isfinite(value)  # a non-finite loss: nothing to learn from
-            improved = finite & (value < best_loss)
-            # The last evaluated (finite) iterate when keep_best_pose is off.
-            best_pose = torch.where(improved if s.keep_best_pose else finite, pose, best_pose)
-            best_loss = torch.where(improved, value, best_loss)
+                finite = torch.isfinite(value)  # a non-finite loss: nothing to learn from
+                improved = finite & (value < best_loss)
+                # The last evaluated (finite) iterate when keep_best_pose is off.
+                keep = improved if s.keep_best_pose else finite
+                torch.where(keep, pose, best_pose, out=best_pose)
+                torch.where(improved, value, best_loss, out=best_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            skipped += step_if_finite(opt, quat, trans, value, pose)  # int64 += bool
+            skipped.add_(step_if_finite(opt, quat, trans, value, pose))  # int64 += bool
+            return value
+
+        # A graph needs every render sized ahead (a capacity), so only with a budget.
+        graphed = s.cuda_graph and budget is not None and budget.enabled
+        run = GraphedLoop(iteration, field.device, graphed, on_capture=lambda: _capturable(opt))
+        for it in range(s.iterations):
+            if on_iteration is not None:
+                on_iteration()
+            value = run()
+            if it == 0:
+                first_loss = value
             ran = it + 1
             if s.stop_tolerance > 0 and ran % s.stop_window == 0 and ran < s.iterations:
                 # The loop's only host read, once a window: has the best loss still moved?
@@ -224,9 +238,7 @@ def _track(
     # The one host read of the frame: the pose (kept on the host, like frame 0's), the
     # losses and the intersection peak.
     c2w_best = invert_rigid(pose_matrix(best_pose[:4], best_pose[4:]).to(torch.float64))
-    scalars = [best_loss, first_loss, skipped.to(best_loss.dtype)]
-    if peak is not None:
-        scalars.append(peak.to(best_loss.device, best_loss.dtype))
+    scalars = [best_loss, first_loss, skipped.to(best_loss.dtype), peak.to(best_loss.dtype)]
     host = torch.cat([c2w_best.reshape(-1), torch.stack(scalars).to(torch.float64)]).tolist()
     best_value, first_value, skipped_value = host[16:19]
     elapsed = time.perf_counter() - start
@@ -238,7 +250,14 @@ def _track(
         skipped_steps=int(skipped_value),
         iterations=ran,
     )
-    return result, None if peak is None else int(host[19]), capacity
+    return result, None if budget is None or ran == 0 else int(host[19]), capacity
+
+
+def _capturable(opt: torch.optim.Adam) -> None:
+    """Lets the optimizer's step be captured (torch refuses otherwise; for a fused Adam,
+    whose step counts are already on the device, the flag changes nothing else)."""
+    for group in opt.param_groups:
+        group["capturable"] = True
 
 
 def step_if_finite(

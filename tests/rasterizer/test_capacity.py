@@ -177,7 +177,7 @@ def test_cuda_call_with_capacity_does_not_wait_for_the_gpu():
             features=leaves["features"], **kw,
         )  # fmt: skip
         seconds = time.perf_counter() - start
-        assert out.intersections.is_cuda == ("max_intersections" in kw)
+        assert isinstance(out.intersections, torch.Tensor) == ("max_intersections" in kw)
         torch.cuda.synchronize()
         return seconds
 

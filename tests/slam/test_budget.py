@@ -29,14 +29,14 @@ from .helpers import CPU, demo_config, demo_scene, frame_tensors, mapped_demo_fr
 def test_budget_capacities():
     b = IntersectionBudget(True, margin=1.5)
     assert b.capacity(3) is None  # never counted: render with the sync
-    assert b.observe(3, torch.tensor(1000))
+    assert b.observe(3, 1000)
     assert b.capacity(3) == 1500
     assert b.capacity(4) is None and b.capacity(4, nearby=True) == 1500
     assert not b.settle(4, 1200, 1500) and b.capacity(4) == 1800 and b.overflows == 0
     assert b.settle(4, 2000, 1800) and b.overflows == 1 and b.capacity(4) == 3000
     assert b.capacity(5, nearby=True) == 3000  # the view counted last
     off = IntersectionBudget(False)
-    off.observe(3, torch.tensor(10))
+    off.observe(3, 10)
     assert off.capacity(3) is None
     with pytest.raises(ValueError, match="margin"):
         IntersectionBudget(True, margin=0.9)
@@ -83,7 +83,7 @@ def test_tracking_over_capacity_is_redone(mapped, monkeypatch):
     plain = track(mapped)
     seen = capacities_seen(monkeypatch)
     budget = IntersectionBudget(True, 1.5)
-    budget.observe(-5, torch.tensor(10))  # a "previous frame" with far fewer intersections
+    budget.observe(-5, 10)  # a "previous frame" with far fewer intersections
     result = track(mapped, budget)
     assert budget.overflows == 1
     assert seen[0] == 15 and len(seen) == 20  # every render of the first try failed
@@ -99,7 +99,7 @@ def map_once(mapped, budget, keyframe_count: int | None):
     scene = demo_scene(2, 64, 48)
     frame1 = frame_tensors(scene, 1)
     if keyframe_count is not None:
-        budget.observe(frame0.index, torch.tensor(keyframe_count))
+        budget.observe(frame0.index, keyframe_count)
     s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=())
     gen = torch.Generator().manual_seed(1)
     torch.manual_seed(0)

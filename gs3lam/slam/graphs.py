@@ -1,0 +1,83 @@
+"""A loop body replayed as one CUDA graph: the SLAM loops launch a few hundred small
+kernels per iteration, and on a GPU their host cost, not the GPU, sets the pace.
+
+The body must keep its state in tensors it updates in place (a replay re-runs the very
+kernels of the capture, on the same memory), make no host read, and have shapes that do
+not change between calls: a tracking iteration on a frozen map, rendered with an
+intersection capacity (budget.py), is such a body.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+import torch
+
+logger = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+class GraphedLoop(Generic[T]):
+    """Calls `body()` eagerly for its first `warmup` calls (on a side stream, as torch
+    asks before a capture), then captures one call as a CUDA graph and replays it for
+    every call after; returns what an eager call returned (None for a replay).
+    `enabled` False, or a device other than CUDA: always eager. on_capture: called just
+    before the capture. A capture that fails (an op that cannot be captured) is logged
+    once and the loop stays eager."""
+
+    warned = False  # one warning per process for a failed capture
+
+    def __init__(
+        self,
+        body: Callable[[], T],
+        device: torch.device,
+        enabled: bool,
+        warmup: int = 2,
+        on_capture: Callable[[], None] | None = None,
+    ):
+        self.body = body
+        self.device = device
+        self.enabled = enabled and device.type == "cuda"
+        self.warmup = max(1, warmup)
+        self.on_capture = on_capture
+        self.calls = 0
+        self.graph: torch.cuda.CUDAGraph | None = None
+
+    def __call__(self) -> T | None:
+        self.calls += 1
+        if not self.enabled:
+            return self.body()
+        if self.graph is not None:
+            self.graph.replay()
+            return None
+        if self.calls <= self.warmup:
+            return self._on_side_stream()
+        return self._capture()
+
+    def _on_side_stream(self) -> T:
+        main = torch.cuda.current_stream(self.device)
+        side = torch.cuda.Stream(self.device)
+        side.wait_stream(main)
+        with torch.cuda.stream(side):
+            out = self.body()
+        main.wait_stream(side)
+        return out
+
+    def _capture(self) -> T | None:
+        if self.on_capture is not None:
+            self.on_capture()
+        graph = torch.cuda.CUDAGraph()
+        try:
+            with torch.cuda.graph(graph):
+                self.body()
+        except RuntimeError as why:
+            if not GraphedLoop.warned:
+                logger.warning("CUDA graph capture failed, running eagerly: %s", why)
+                GraphedLoop.warned = True
+            self.enabled = False
+            return self.body()  # this call's iteration, which the failed capture did not run
+        self.graph = graph
+        graph.replay()  # a capture runs nothing: this is the call's iteration
+        return None
