@@ -224,9 +224,11 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
     using Key = decltype(key);
     Key* k = static_cast<Key*>(keys);
     Key* k_sorted = static_cast<Key*>(keys_sorted);
-    emit_entries_kernel<Key><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-        n, in, depth_order, offsets, width, height, n_isect, k, ids);
-    check_launch("tile entries");
+    if (n > 0) {  // none with room for some (a capacity): every slot is unused
+      emit_entries_kernel<Key><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+          n, in, depth_order, offsets, width, height, n_isect, k, ids);
+      check_launch("tile entries");
+    }
     if (device_count != nullptr) {
       unused_entries_kernel<Key><<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
           n_isect, device_count, n_tiles, k, ids);

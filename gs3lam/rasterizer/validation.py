@@ -205,10 +205,15 @@ def check_capacity(max_intersections: object) -> int | None:
     """max_intersections of rasterize(): None or an int >= 0 (not a bool)."""
     if max_intersections is None:
         return None
+    if isinstance(max_intersections, torch.Tensor) and max_intersections.device.type != "cpu":
+        raise ValueError(
+            "max_intersections must be a host int, not a tensor on "
+            f"{max_intersections.device}: reading it would make the call wait for the GPU"
+        )
     try:
         if isinstance(max_intersections, bool):
             raise TypeError
-        value = operator.index(max_intersections)  # ints, numpy ints, 0-dim int tensors
+        value = operator.index(max_intersections)  # ints, numpy ints, 0-dim CPU int tensors
     except TypeError:
         raise ValueError(
             f"max_intersections must be None or an int, got {type(max_intersections).__name__}"

@@ -13,6 +13,8 @@ import math
 
 import torch
 
+MIN_ROOM = 1024  # intersections a capacity has over its count at the least
+
 
 class IntersectionBudget:
     def __init__(self, enabled: bool, margin: float = 1.5):
@@ -33,7 +35,8 @@ class IntersectionBudget:
         count = self.counts.get(view)
         if count is None and nearby and self.last_view is not None:
             count = self.counts[self.last_view]
-        return None if count is None else math.ceil(count * self.margin)
+        # Some room even for a view that had (almost) none.
+        return None if count is None else max(math.ceil(count * self.margin), count + MIN_ROOM)
 
     def observe(self, view: int, intersections: int | torch.Tensor) -> bool:
         """Keeps a count known on the host (a render without a capacity gives an int);
@@ -44,11 +47,13 @@ class IntersectionBudget:
         self.last_view = view
         return True
 
-    def settle(self, view: int, peak: int, capacity: int | None) -> bool:
+    def settle(self, view: int, peak: int, capacity: int | None, latest: bool) -> bool:
         """After the host read: the largest count of `view`'s renders given `capacity`;
-        True (and counted) when it exceeded it, i.e. those renders failed."""
+        True (and counted) when it exceeded it, i.e. those renders failed. latest: the
+        view is the newest one (the tracked frame), whose count a next frame takes."""
         self.counts[view] = peak
-        self.last_view = view
+        if latest:
+            self.last_view = view
         failed = capacity is not None and peak > capacity
         self.overflows += failed
         return failed

@@ -24,10 +24,10 @@ class GraphedLoop(Generic[T]):
     asks before a capture), then captures one call as a CUDA graph and replays it for
     every call after; returns what an eager call returned (None for a replay).
     `enabled` False, or a device other than CUDA: always eager. on_capture: called just
-    before the capture. A capture that fails (an op that cannot be captured) is logged
-    once and the loop stays eager."""
+    before the capture. A capture that fails (an op that cannot be captured) is logged,
+    and every loop of the process stays eager from then on."""
 
-    warned = False  # one warning per process for a failed capture
+    broken = False  # a capture failed: no more tries in this process (each costs a call)
 
     def __init__(
         self,
@@ -39,7 +39,7 @@ class GraphedLoop(Generic[T]):
     ):
         self.body = body
         self.device = device
-        self.enabled = enabled and device.type == "cuda"
+        self.enabled = enabled and device.type == "cuda" and not GraphedLoop.broken
         self.warmup = max(1, warmup)
         self.on_capture = on_capture
         self.calls = 0
@@ -73,9 +73,8 @@ class GraphedLoop(Generic[T]):
             with torch.cuda.graph(graph):
                 self.body()
         except RuntimeError as why:
-            if not GraphedLoop.warned:
-                logger.warning("CUDA graph capture failed, running eagerly: %s", why)
-                GraphedLoop.warned = True
+            logger.warning("CUDA graph capture failed, running eagerly from now on: %s", why)
+            GraphedLoop.broken = True
             self.enabled = False
             return self.body()  # this call's iteration, which the failed capture did not run
         self.graph = graph

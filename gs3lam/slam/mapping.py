@@ -31,7 +31,7 @@ from gs3lam.slam.losses import (
     ssim_to,
 )
 from gs3lam.slam.pose import invert_rigid
-from gs3lam.slam.render import SemanticDecoder, render_field
+from gs3lam.slam.render import RenderLoss, SemanticDecoder, render_field
 
 logger = logging.getLogger(__name__)
 
@@ -200,8 +200,9 @@ def mapping_loss(
     ignore_index: int | None,
     constants: FrameConstants | None = None,
     max_intersections: int | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The loss and the render's intersection count (render_field).
+) -> RenderLoss:
+    """The loss, with its render's intersection count and status (a failed render is NaN,
+    and so is this loss: its terms are masked by the frame's valid depth, not the render).
 
     constants: frame_constants(frame, c2w, ...), when the caller keeps them across
     iterations."""
@@ -229,7 +230,7 @@ def mapping_loss(
         loss = loss + depth_adaptive_scale_regularization(
             inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
         )
-    return loss, r.intersections
+    return RenderLoss(loss, r.intersections, r.status)
 
 
 def map_frame(
@@ -285,8 +286,8 @@ def map_frame(
         if budget is not None and view not in capacities:
             capacities[view] = None if choice < 0 else budget.capacity(view)
         capacity = capacities.get(view)
-        loss, count = mapping_loss(field, decoder, frame, c2w, s, ignore_index, prepared[choice],
-                                   capacity)  # fmt: skip
+        loss, count, _ = mapping_loss(field, decoder, frame, c2w, s, ignore_index,
+                                      prepared[choice], capacity)  # fmt: skip
         if budget is not None:
             if capacity is None:  # counted on the host: the next renders get room
                 budget.observe(view, count)
@@ -305,12 +306,11 @@ def map_frame(
     skipped_steps = 0
     if iterations > 0:  # the one host read of the frame, with the views' intersection peaks
         views = list(peaks)
-        scalars = [first, last, skipped.to(first.dtype)]
-        scalars += [peaks[v].to(first.device, first.dtype) for v in views]
-        host = torch.stack(scalars).tolist()
+        scalars = [first, last, skipped.to(first.dtype), *(peaks[v] for v in views)]
+        host = torch.stack([x.to(first.device, torch.float64) for x in scalars]).tolist()
         first, last, skipped_steps = host[:3]
         for view, peak in zip(views, host[3:]):
-            if budget.settle(view, int(peak), capacities[view]):
+            if budget.settle(view, int(peak), capacities[view], latest=False):
                 logger.info("mapping: renders of frame %d needed up to %d intersections, more "
                             "than their %d: those steps were skipped", view, int(peak),
                             capacities[view])  # fmt: skip

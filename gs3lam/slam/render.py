@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -22,14 +23,24 @@ class SemanticDecoder(torch.nn.Module):
         return self.conv(features)
 
 
+class RenderLoss(NamedTuple):
+    """A loss and what its render reported (RasterOutput): the intersection count and
+    the status, ints or, for a render given max_intersections, 0-dim device tensors."""
+
+    loss: torch.Tensor
+    intersections: int | torch.Tensor | None
+    status: int | torch.Tensor | None
+
+
 @dataclass(frozen=True)
 class Render:
     color: torch.Tensor  # [H, W, 3]
     depth: torch.Tensor  # [H, W] sum of w_i z_i (expected depth where alpha ~ 1)
     alpha: torch.Tensor  # [H, W]
     features: torch.Tensor  # [H, W, N_sem]
-    # 0-dim int64, on the device after a render given max_intersections (RasterOutput)
-    intersections: torch.Tensor | None = None
+    # RasterOutput's: ints, or after a render given max_intersections 0-dim device tensors
+    intersections: int | torch.Tensor | None = None
+    status: int | torch.Tensor | None = None
 
 
 def render_field(
@@ -60,4 +71,5 @@ def render_field(
         max_intersections=max_intersections,
     )  # fmt: skip
     return Render(color=out.color, depth=out.depth[..., 0], alpha=out.alpha[..., 0],
-                  features=out.features, intersections=out.intersections)  # fmt: skip
+                  features=out.features, intersections=out.intersections,
+                  status=out.status)  # fmt: skip

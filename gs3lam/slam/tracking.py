@@ -17,7 +17,7 @@ from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.graphs import GraphedLoop
 from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
-from gs3lam.slam.render import SemanticDecoder, render_field
+from gs3lam.slam.render import RenderLoss, SemanticDecoder, render_field
 
 logger = logging.getLogger(__name__)
 
@@ -73,10 +73,17 @@ def observed_mask(
     if use_alpha:
         mask = mask & (render_alpha > tau_obs)
     err = (render_depth - depth).abs() if depth_error is None else depth_error
-    # The median over the mask without a host sync; an empty mask gives NaN,
-    # which keeps it empty.
-    median = torch.where(mask, err, float("nan")).nanmedian()
-    return mask & (err <= outlier_factor * median)
+    return mask & (err <= outlier_factor * masked_median(err, mask))
+
+
+def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The lower median of values[mask] (nanmedian's), 0-dim, without a host read: CUDA's
+    nanmedian reads its count on the host, which would make every tracking iteration
+    wait for the GPU (and could not be captured in a CUDA graph). An empty mask gives
+    +inf, which leaves M_obs empty."""
+    ordered = torch.where(mask, values, float("inf")).reshape(-1).sort().values
+    lower_middle = (mask.sum() - 1).clamp(min=0).div(2, rounding_mode="floor")
+    return ordered.take(lower_middle)
 
 
 def tracking_loss(
@@ -89,8 +96,8 @@ def tracking_loss(
     inputs: dict[str, torch.Tensor] | None = None,
     labels: torch.Tensor | None = None,
     max_intersections: int | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The loss and the render's intersection count (render_field).
+) -> RenderLoss:
+    """The loss, with its render's intersection count and status.
 
     inputs: the field's detached render inputs; labels: the frame's semantic targets on
     its valid depth (semantic_targets); both when the caller has them already."""
@@ -113,7 +120,9 @@ def tracking_loss(
         ce = semantic_cross_entropy(logits, labels)
         weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
         per_pixel = torch.add(per_pixel, ce, alpha=weight)
-    return torch.where(mask, per_pixel, 0.0).sum(), r.intersections
+    # A failed render (status) is NaN, but M_obs is then empty and this sum 0, not NaN:
+    # the caller must read the status (track_frame does).
+    return RenderLoss(torch.where(mask, per_pixel, 0.0).sum(), r.intersections, r.status)
 
 
 def track_frame(
@@ -135,19 +144,22 @@ def track_frame(
     the last), e.g. by gs3lam-bench to time each iteration.
 
     budget: the renders' intersection capacities (budget.py), from the last counted
-    view until this frame has a count; a frame whose renders needed more than their
-    capacity is tracked again, with the capacity its count gives.
+    view until this frame has a count. A frame one of whose renders failed (more
+    intersections than its capacity, or an input error it could not raise) is tracked
+    again from the start with every render synced, which cannot fail that way.
     """
     capacity = None if budget is None else budget.capacity(frame.index, nearby=True)
-    result, peak, capacity = _track(field, decoder, frame, c2w_init, s, ignore_index,
-                                    on_iteration, budget, capacity)  # fmt: skip
-    if budget is not None and peak is not None and budget.settle(frame.index, peak, capacity):
-        logger.info("frame %d: %d intersections, more than the %d its renders had room for: "
-                    "tracked again", frame.index, peak, capacity)  # fmt: skip
-        capacity = budget.capacity(frame.index)
-        result, peak, capacity = _track(field, decoder, frame, c2w_init, s, ignore_index,
-                                        on_iteration, budget, capacity)  # fmt: skip
-        budget.settle(frame.index, peak, capacity)
+    result, peak, capacity, failed = _track(field, decoder, frame, c2w_init, s, ignore_index,
+                                            on_iteration, budget, capacity)  # fmt: skip
+    if budget is None or peak is None:
+        return result
+    budget.settle(frame.index, peak, capacity, latest=True)
+    if failed:
+        logger.info("frame %d: a render failed (%d intersections, room for %d): tracked "
+                    "again with every render synced", frame.index, peak, capacity)  # fmt: skip
+        result, peak, _, _ = _track(field, decoder, frame, c2w_init, s, ignore_index,
+                                    on_iteration, budget, None, synced=True)  # fmt: skip
+        budget.settle(frame.index, peak, None, latest=True)
     return result
 
 
@@ -161,9 +173,11 @@ def _track(
     on_iteration: Callable[[], None] | None,
     budget: IntersectionBudget | None,
     capacity: int | None,
-) -> tuple[TrackingResult, int | None, int | None]:
+    synced: bool = False,
+) -> tuple[TrackingResult, int | None, int | None, bool]:
     """track_frame's loop; also returns the most intersections of its renders (None
-    when none was made) and the capacity they had (None: rendered with the sync)."""
+    when none was made), the capacity they had (None: rendered with the sync) and
+    whether one of them failed. synced: every render with the sync (no capacity)."""
     w2c = invert_rigid(c2w_init.to(torch.float64))
     quat = rotmat_to_quat(w2c[:3, :3]).to(torch.float32).to(field.device).requires_grad_(True)
     trans = w2c[:3, 3].to(torch.float32).to(field.device).clone().requires_grad_(True)
@@ -180,6 +194,7 @@ def _track(
     first_loss = torch.full((), float("nan"), device=field.device)
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     peak = torch.zeros((), dtype=torch.int64, device=field.device)  # most intersections
+    failed = torch.zeros((), dtype=torch.int32, device=field.device)  # renders' statuses
     window_start_loss = best_loss.clone()  # inf: the first window always counts as progress
     ran = 0
     start = time.perf_counter()
@@ -194,12 +209,14 @@ def _track(
         def iteration() -> torch.Tensor:
             nonlocal capacity
             viewmat = pose_matrix(quat, trans)
-            loss, count = tracking_loss(field, decoder, frame, viewmat, s, ignore_index, inputs,
-                                        labels, capacity)  # fmt: skip
+            loss, count, status = tracking_loss(field, decoder, frame, viewmat, s, ignore_index,
+                                                inputs, labels, capacity)  # fmt: skip
             if budget is not None:
                 if capacity is None:  # counted on the host: the next renders get room
                     budget.observe(frame.index, count)
-                    capacity = budget.capacity(frame.index)
+                    capacity = None if synced else budget.capacity(frame.index)
+                else:  # a failed render's loss may be 0 (tracking_loss): remember it
+                    failed.bitwise_or_(status)
                 peak.clamp_(min=count)  # an int, or a tensor on peak's device
             value = loss.detach()
             with torch.no_grad():
@@ -236,10 +253,11 @@ def _track(
         if decoder is not None:
             decoder.requires_grad_(True)
     # The one host read of the frame: the pose (kept on the host, like frame 0's), the
-    # losses and the intersection peak.
+    # losses, the intersection peak and the renders' statuses (float64: exact counts).
     c2w_best = invert_rigid(pose_matrix(best_pose[:4], best_pose[4:]).to(torch.float64))
-    scalars = [best_loss, first_loss, skipped.to(best_loss.dtype), peak.to(best_loss.dtype)]
-    host = torch.cat([c2w_best.reshape(-1), torch.stack(scalars).to(torch.float64)]).tolist()
+    scalars = torch.stack([best_loss, first_loss, skipped.to(best_loss.dtype)]).to(torch.float64)
+    counts = torch.stack([peak, failed.to(peak.dtype)]).to(torch.float64)
+    host = torch.cat([c2w_best.reshape(-1), scalars, counts]).tolist()
     best_value, first_value, skipped_value = host[16:19]
     elapsed = time.perf_counter() - start
     result = TrackingResult(
@@ -250,7 +268,8 @@ def _track(
         skipped_steps=int(skipped_value),
         iterations=ran,
     )
-    return result, None if budget is None or ran == 0 else int(host[19]), capacity
+    peak_value = None if budget is None or ran == 0 else int(host[19])
+    return result, peak_value, capacity, bool(host[20])
 
 
 def _capturable(opt: torch.optim.Adam) -> None:

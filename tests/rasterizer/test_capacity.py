@@ -85,11 +85,11 @@ def test_a_call_within_its_capacity_renders_what_one_without_does(device, make):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("short", [1, 0.5, 1.0])  # missing entries: one, half, all
-def test_a_call_over_its_capacity_renders_nan_and_says_why(device, short):
+@pytest.mark.parametrize("missing", ["one", "half", "all"])  # entries without room
+def test_a_call_over_its_capacity_renders_nan_and_says_why(device, missing):
     scene = random_scene()
     exact = count_of(scene, device)
-    capacity = exact - 1 if short == 1 else int(exact * (1 - short))
+    capacity = {"one": exact - 1, "half": exact // 2, "all": 0}[missing]
     out, outs, grads = outputs_and_grads(scene, rasterize_on(device, max_intersections=capacity))
     assert int(out.status) & stages.OVERFLOW
     assert int(out.intersections) == exact  # the count it needed, to size the next call
@@ -104,9 +104,10 @@ def test_a_call_over_its_capacity_renders_nan_and_says_why(device, short):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_no_gaussians_and_no_room(device):
+@pytest.mark.parametrize("capacity", [0, 5])
+def test_no_gaussians_with_or_without_room(device, capacity):
     scene = random_scene(n=0)
-    out = rasterize_on(device, max_intersections=0)(
+    out = rasterize_on(device, max_intersections=capacity)(
         scene.means, scene.quats, scene.scales, scene.opacities, scene.colors, scene.viewmat,
         scene.K, scene.width, scene.height,
     )  # fmt: skip
@@ -114,7 +115,7 @@ def test_no_gaussians_and_no_room(device):
     assert torch.equal(out.alpha.cpu(), torch.zeros_like(out.alpha.cpu()))
 
 
-@pytest.mark.parametrize("value", [-1, 2.5, True, "10", [3]])
+@pytest.mark.parametrize("value", [-1, 2.5, True, "10", [3], torch.tensor(9, device="meta")])
 def test_bad_max_intersections_is_a_value_error_naming_it(value):
     scene = random_scene(n=10)
     with pytest.raises(ValueError, match="max_intersections"):

@@ -14,11 +14,11 @@ import torch
 
 from gs3lam.datasets.demo import DemoScene
 from gs3lam.slam import tracking
-from gs3lam.slam.budget import IntersectionBudget
+from gs3lam.slam.budget import MIN_ROOM, IntersectionBudget
 from gs3lam.slam.field import SGField
 from gs3lam.slam.keyframes import Keyframe
 from gs3lam.slam.mapping import map_frame
-from gs3lam.slam.render import SemanticDecoder
+from gs3lam.slam.render import RenderLoss, SemanticDecoder
 from gs3lam.slam.settings import mapping_settings, tracking_settings
 from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame
@@ -29,12 +29,18 @@ from .helpers import CPU, demo_config, demo_scene, frame_tensors, mapped_demo_fr
 def test_budget_capacities():
     b = IntersectionBudget(True, margin=1.5)
     assert b.capacity(3) is None  # never counted: render with the sync
-    assert b.observe(3, 1000)
-    assert b.capacity(3) == 1500
-    assert b.capacity(4) is None and b.capacity(4, nearby=True) == 1500
-    assert not b.settle(4, 1200, 1500) and b.capacity(4) == 1800 and b.overflows == 0
-    assert b.settle(4, 2000, 1800) and b.overflows == 1 and b.capacity(4) == 3000
-    assert b.capacity(5, nearby=True) == 3000  # the view counted last
+    assert b.observe(3, 10_000)
+    assert b.capacity(3) == 15_000
+    assert b.capacity(4) is None and b.capacity(4, nearby=True) == 15_000
+    assert not b.settle(4, 12_000, 15_000, latest=True)
+    assert b.capacity(4) == 18_000 and b.overflows == 0
+    assert b.settle(4, 20_000, 18_000, latest=True) and b.overflows == 1
+    assert b.capacity(4) == 30_000
+    assert b.capacity(5, nearby=True) == 30_000  # the newest view's
+    b.settle(1, 100_000, None, latest=False)  # a keyframe's: not what a next frame takes
+    assert b.capacity(5, nearby=True) == 30_000 and b.capacity(1) == 150_000
+    b.observe(6, 0)
+    assert b.capacity(6) == MIN_ROOM  # room even after none
     off = IntersectionBudget(False)
     off.observe(3, 10)
     assert off.capacity(3) is None
@@ -86,10 +92,36 @@ def test_tracking_over_capacity_is_redone(mapped, monkeypatch):
     budget.observe(-5, 10)  # a "previous frame" with far fewer intersections
     result = track(mapped, budget)
     assert budget.overflows == 1
-    assert seen[0] == 15 and len(seen) == 20  # every render of the first try failed
-    assert seen[10] > 15  # the second try has the room its count gives
+    assert seen[0] == 10 + MIN_ROOM and len(seen) == 20  # every render of the first try failed
+    assert seen[10:] == [None] * 10  # the second try syncs every render: it cannot fail
     # The failed try left nothing behind: the same pose as tracking without capacities.
     assert torch.equal(result.c2w, plain.c2w) and result.skipped_steps == 0
+    assert budget.capacity(mapped[2].index) > seen[0]  # the frame's real count
+
+
+def test_a_render_failing_midway_is_caught(mapped, monkeypatch):
+    """A failed render's tracking loss is 0, not NaN (its M_obs is empty): without its
+    status read, it would become the "best" pose. Here render 4 of 10 fails."""
+    plain = track(mapped)
+    real = tracking.tracking_loss
+    calls = {"n": 0}
+
+    def failing(*args, **kwargs):
+        out = real(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 5:  # the loss a failed render gives, with its status
+            capacity = args[8]
+            return RenderLoss(
+                out.loss * 0.0, torch.tensor(capacity + 1), torch.tensor(64, dtype=torch.int32)
+            )
+        return out
+
+    monkeypatch.setattr(tracking, "tracking_loss", failing)
+    budget = IntersectionBudget(True, 1.5)
+    result = track(mapped, budget)
+    assert calls["n"] == 20  # tracked again
+    assert torch.equal(result.c2w, plain.c2w) and result.best_loss == plain.best_loss
+    assert budget.overflows == 1
 
 
 def map_once(mapped, budget, keyframe_count: int | None):

@@ -27,6 +27,14 @@ def cuda_only(test):
     return pytest.mark.cuda(skip(test))
 
 
+@pytest.fixture(autouse=True)
+def graphs_allowed():
+    """A failed capture turns graphs off for the process: each test starts with them on."""
+    GraphedLoop.broken = False
+    yield
+    GraphedLoop.broken = False
+
+
 def counter_body(x: torch.Tensor):
     def body():
         x.add_(1.0)
@@ -61,13 +69,13 @@ def test_a_body_that_cannot_be_captured_runs_eagerly(caplog):
         x.add_(1.0)
         return float(x)  # a host read: not capturable
 
-    GraphedLoop.warned = False
     loop = GraphedLoop(body, x.device, enabled=True)
     with caplog.at_level(logging.WARNING, logger="gs3lam.slam.graphs"):
         for _ in range(5):
             loop()
     assert float(x) == 5 and loop.graph is None and not loop.enabled
     assert "capture failed" in caplog.text
+    assert not GraphedLoop(body, x.device, enabled=True).enabled  # no more tries
 
 
 @pytest.fixture(scope="module")
@@ -81,9 +89,17 @@ def mapped_on_cuda():
 
 
 @cuda_only
-def test_graphed_tracking_ends_where_eager_tracking_does(mapped_on_cuda):
+def test_graphed_tracking_ends_where_eager_tracking_does(mapped_on_cuda, monkeypatch):
     field, decoder, frame, cfg, ignore = mapped_on_cuda
     start = perturb_pose(frame.gt_c2w, 0.01, 0.5, 0)
+    loops = []
+    real_init = GraphedLoop.__init__
+
+    def recording_init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        loops.append(self)
+
+    monkeypatch.setattr(GraphedLoop, "__init__", recording_init)
 
     def track(graph: bool):
         s = dataclasses.replace(tracking_settings(cfg), iterations=30, cuda_graph=graph)
@@ -91,6 +107,7 @@ def test_graphed_tracking_ends_where_eager_tracking_does(mapped_on_cuda):
                            budget=IntersectionBudget(True))  # fmt: skip
 
     eager, graphed = track(False), track(True)
+    assert loops[-1].graph is not None, "the graphed run fell back to eager"
     assert graphed.iterations == eager.iterations == 30 and graphed.skipped_steps == 0
     # CUDA sums the pose gradient with atomics: the two runs agree to float noise.
     assert float((graphed.c2w - eager.c2w).abs().max()) < 1e-4

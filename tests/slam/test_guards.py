@@ -47,14 +47,14 @@ class NanGradient(torch.autograd.Function):
 
 
 def faulty(fn, fault, at: set[int]):
-    """fn (a loss function returning (loss, intersections)), with fault(loss, args)
-    applied on the calls whose index is in `at`."""
+    """fn (a loss function returning a RenderLoss), with fault(loss, args) applied to the
+    loss of the calls whose index is in `at`."""
     calls = {"n": 0}
 
     def wrapped(*args, **kwargs):
-        loss, intersections = fn(*args, **kwargs)
+        out = fn(*args, **kwargs)
         n, calls["n"] = calls["n"], calls["n"] + 1
-        return (fault(loss, args) if n in at else loss), intersections
+        return out._replace(loss=fault(out.loss, args)) if n in at else out
 
     return wrapped
 
