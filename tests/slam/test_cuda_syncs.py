@@ -1,0 +1,82 @@
+"""On CUDA the tracking and mapping loops make no host sync per iteration, also none hidden
+inside an ATen op (CUDA's nanmedian had one): torch's sync debug mode warns at each sync
+that goes through torch, and the count must not grow with the iterations (marked cuda).
+The rasterizer's own sync (a render without a capacity) is not seen by torch; sync-free
+renders have none."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import pytest
+import torch
+
+from gs3lam.rasterizer._native import backends
+from gs3lam.slam.budget import IntersectionBudget
+from gs3lam.slam.keyframes import Keyframe
+from gs3lam.slam.mapping import map_frame
+from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.tracking import track_frame
+
+from .helpers import mapped_demo_frame, perturb_pose
+
+pytestmark = [
+    pytest.mark.cuda,
+    pytest.mark.skipif(
+        not torch.cuda.is_available() or "cuda" not in backends(),
+        reason="needs an NVIDIA GPU and a gs3lam build with the CUDA backend",
+    ),
+]
+
+
+def syncs_of(fn) -> int:
+    """Host syncs torch sees while fn() runs."""
+    torch.cuda.synchronize()
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            fn()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    return sum("synchronizing" in str(w.message) for w in seen)
+
+
+@pytest.fixture(scope="module")
+def on_cuda():
+    field, decoder, frame, cfg, ignore, radius = mapped_demo_frame(60)
+    dev = torch.device("cuda")
+    field.params = {k: v.detach().to(dev).requires_grad_(True) for k, v in field.params.items()}
+    moved = {k: getattr(frame, k).to(dev) for k in ("rgb", "depth", "labels", "K")}
+    return field, decoder.to(dev), dataclasses.replace(frame, **moved), cfg, ignore, radius
+
+
+def test_tracking_iterations_make_no_host_sync(on_cuda):
+    field, decoder, frame, cfg, ignore, _ = on_cuda
+    start = perturb_pose(frame.gt_c2w, 0.01, 0.5, 0)
+    budget = IntersectionBudget(True)
+
+    def track(iterations: int):
+        s = dataclasses.replace(tracking_settings(cfg), iterations=iterations)
+        return lambda: track_frame(field, decoder, frame, start, s, ignore, budget=budget)
+
+    track(3)()  # counts the view: from here on every render has a capacity
+    few, many = syncs_of(track(4)), syncs_of(track(16))
+    assert many == few, f"{few} host syncs with 4 iterations, {many} with 16"
+
+
+def test_mapping_iterations_make_no_host_sync(on_cuda):
+    field, decoder, frame, cfg, ignore, radius = on_cuda
+    s = dataclasses.replace(mapping_settings(cfg), prune_at=())
+    budget = IntersectionBudget(True)
+    keyframes = [Keyframe(frame, frame.gt_c2w)]
+    gen = torch.Generator().manual_seed(0)
+
+    def mapping(iterations: int):
+        return lambda: map_frame(field, decoder, frame, frame.gt_c2w, keyframes, s, iterations,
+                                 radius, gen, ignore, budget=budget)  # fmt: skip
+
+    mapping(3)()
+    few, many = syncs_of(mapping(4)), syncs_of(mapping(16))
+    assert many == few, f"{few} host syncs with 4 iterations, {many} with 16"
