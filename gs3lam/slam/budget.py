@@ -23,7 +23,7 @@ class IntersectionBudget:
         self.enabled = enabled
         self.margin = margin
         self.counts: dict[int, int] = {}  # view -> its last intersection count
-        self.last_view: int | None = None  # the view counted last
+        self.last_view: int | None = None  # the newest view counted (the latest frame)
         self.overflows = 0  # renders that needed more than their capacity
 
     def capacity(self, view: int, nearby: bool = False) -> int | None:
@@ -38,13 +38,14 @@ class IntersectionBudget:
         # Some room even for a view that had (almost) none.
         return None if count is None else max(math.ceil(count * self.margin), count + MIN_ROOM)
 
-    def observe(self, view: int, intersections: int | torch.Tensor) -> bool:
+    def observe(self, view: int, intersections: int | torch.Tensor, latest: bool = True) -> bool:
         """Keeps a count known on the host (a render without a capacity gives an int);
-        returns False, keeping nothing, for one still on the GPU."""
+        returns False, keeping nothing, for one still on the GPU. latest: as in settle."""
         if isinstance(intersections, torch.Tensor) and intersections.is_cuda:
             return False
         self.counts[view] = int(intersections)
-        self.last_view = view
+        if latest:
+            self.last_view = view
         return True
 
     def settle(self, view: int, peak: int, capacity: int | None, latest: bool) -> bool:

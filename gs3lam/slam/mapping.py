@@ -290,7 +290,7 @@ def map_frame(
                                       prepared[choice], capacity)  # fmt: skip
         if budget is not None:
             if capacity is None:  # counted on the host: the next renders get room
-                budget.observe(view, count)
+                budget.observe(view, count, latest=choice < 0)
                 capacities[view] = budget.capacity(view)
             else:
                 peaks[view] = fold_peak(peaks.get(view), count)
