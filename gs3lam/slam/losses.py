@@ -111,24 +111,6 @@ def cross_entropy_scale(num_classes: int, normalize: bool) -> float:
     return 1.0 / math.log(max(num_classes, 2)) if normalize else 1.0
 
 
-def semantic_cross_entropy_sum(
-    logits: torch.Tensor,
-    labels: torch.Tensor,
-    mask: torch.Tensor,
-    ignore_index: int | None,
-    normalize: bool = True,
-) -> torch.Tensor:
-    """The per-pixel cross-entropy summed over the pixels of mask whose label is not
-    ignore_index, divided by ln K when `normalize` (so a uniform prediction costs 1 per
-    pixel whatever K is). A 0-dim tensor.
-
-    logits [H, W, K], labels [H, W] int64, mask [H, W] bool.
-    """
-    k = logits.shape[-1]
-    ce = semantic_cross_entropy(logits, semantic_targets(labels, mask, ignore_index)).sum()
-    return ce / math.log(max(k, 2)) if normalize else ce
-
-
 @functools.lru_cache(maxsize=8)
 def _band_weights(weight_big: float, weight_small: float, device: str, dtype: torch.dtype):
     """[2] (weight_big, -weight_small): DSR's weights of its two band sums, made once."""

@@ -1,4 +1,5 @@
-"""semantic_cross_entropy_sum against the per-pixel definition."""
+"""The semantic loss of the SLAM loops (semantic_targets, then the per-pixel
+semantic_cross_entropy, summed and scaled by cross_entropy_scale) against its definition."""
 
 import math
 
@@ -6,7 +7,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from gs3lam.slam.losses import semantic_cross_entropy_sum
+from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
+
+
+def semantic_loss_sum(logits, labels, mask, ignore, normalize=True):
+    """What the tracking and mapping losses add up over their pixels."""
+    ce = semantic_cross_entropy(logits, semantic_targets(labels, mask, ignore)).sum()
+    return ce * cross_entropy_scale(logits.shape[-1], normalize)
 
 
 def by_hand(logits, labels, mask, ignore, normalize):
@@ -27,7 +34,7 @@ def test_the_sum_over_kept_pixels(ignore, normalize):
     labels = torch.randint(0, 4, (5, 6), generator=g)
     labels[0, :3] = 255 if ignore == 255 else labels[0, :3]  # out of range, but ignored
     mask = torch.rand(5, 6, generator=g) > 0.3
-    got = semantic_cross_entropy_sum(logits, labels, mask, ignore, normalize)
+    got = semantic_loss_sum(logits, labels, mask, ignore, normalize)
     assert got.shape == ()
     want = by_hand(logits.detach(), labels, mask, -1 if ignore is None else ignore, normalize)
     assert float(got.detach()) == pytest.approx(want, rel=1e-5)
@@ -40,4 +47,4 @@ def test_the_sum_over_kept_pixels(ignore, normalize):
 def test_nothing_kept_costs_zero():
     logits = torch.randn(2, 3, 5)
     labels = torch.zeros(2, 3, dtype=torch.int64)
-    assert float(semantic_cross_entropy_sum(logits, labels, labels > 0, None)) == 0.0
+    assert float(semantic_loss_sum(logits, labels, labels > 0, None)) == 0.0
