@@ -58,9 +58,3 @@ class IntersectionBudget:
         failed = capacity is not None and peak > capacity
         self.overflows += failed
         return failed
-
-
-def fold_peak(peak: torch.Tensor | None, intersections: torch.Tensor) -> torch.Tensor:
-    """The running maximum of a view's counts (0-dim tensors of renders given a capacity)
-    on their device: one op, no host read."""
-    return intersections if peak is None else torch.maximum(peak, intersections)

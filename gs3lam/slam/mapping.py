@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from gs3lam.slam.budget import IntersectionBudget, fold_peak
+from gs3lam.slam.budget import IntersectionBudget
 from gs3lam.slam.field import (
     PAPER_INIT,
     InitSettings,
@@ -292,8 +292,10 @@ def map_frame(
             if capacity is None:  # counted on the host: the next renders get room
                 budget.observe(view, count, latest=choice < 0)
                 capacities[view] = budget.capacity(view)
-            else:
-                peaks[view] = fold_peak(peaks.get(view), count)
+            else:  # its running maximum on the device, as tracking keeps it
+                if view not in peaks:
+                    peaks[view] = torch.zeros((), dtype=torch.int64, device=field.device)
+                peaks[view].clamp_(min=count)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         # Kept on the device: reading them here would make every iteration wait.
