@@ -34,18 +34,27 @@ def frame_tensors(scene: DemoScene, i: int = 0) -> FrameTensors:
     return FrameTensors.from_frame(scene[i], scene.K, CPU)
 
 
+def demo_field(
+    scene: DemoScene, frame: FrameTensors, gen: torch.Generator | None = None
+) -> tuple[SGField, SemanticDecoder]:
+    """A map of `frame` (one isotropic Gaussian per valid pixel, 16 features, drawn from
+    `gen`, by default a fresh one seeded 0) and a seeded decoder for the scene's classes."""
+    gen = torch.Generator().manual_seed(0) if gen is None else gen
+    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
+                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
+    torch.manual_seed(0)
+    return field, SemanticDecoder(16, scene.num_classes)
+
+
 def mapped_demo_frame(iterations: int):
-    """Demo frame 0 (64x48) as a map: one Gaussian per pixel, then `iterations` mapping
-    iterations with the demo config. Returns (field, decoder, frame, cfg, ignore_index,
+    """Demo frame 0 (64x48) as a map (demo_field), then `iterations` mapping iterations
+    with the demo config. Returns (field, decoder, frame, cfg, ignore_index,
     scene_radius)."""
     scene = demo_scene(1, 64, 48)
     frame = frame_tensors(scene, 0)
     cfg = demo_config()
     gen = torch.Generator().manual_seed(0)
-    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
-                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
-    torch.manual_seed(0)
-    decoder = SemanticDecoder(16, scene.num_classes)
+    field, decoder = demo_field(scene, frame, gen)  # gen then draws the mapping's choices
     radius = float(frame.depth.max()) / cfg.mapping.scene_radius_depth_ratio
     map_frame(field, decoder, frame, frame.gt_c2w, [], mapping_settings(cfg), iterations, radius,
               gen, scene.ignore_index)  # fmt: skip

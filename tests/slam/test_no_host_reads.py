@@ -21,13 +21,12 @@ import gs3lam.slam.losses as losses
 import gs3lam.slam.mapping as mapping
 import gs3lam.slam.render as render
 import gs3lam.slam.tracking as tracking
-from gs3lam.slam.field import SGField, gaussians_from_pixels
+from gs3lam.slam.field import SGField
 from gs3lam.slam.mapping import map_frame
-from gs3lam.slam.render import SemanticDecoder
 from gs3lam.slam.settings import mapping_settings, tracking_settings
 from gs3lam.slam.tracking import track_frame
 
-from .helpers import demo_config, demo_scene, frame_tensors, perturb_pose
+from .helpers import demo_config, demo_field, demo_scene, frame_tensors, perturb_pose
 
 LOOP_FILES = {m.__file__ for m in (tracking, mapping, losses, render, finite, field_module)}
 READS = ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__", "__index__")
@@ -67,13 +66,8 @@ def host_reads(monkeypatch):
 def scene():
     demo = demo_scene(1, 48, 36)
     frame = frame_tensors(demo, 0)
-    cfg = demo_config()
-    gen = torch.Generator().manual_seed(0)
-    field = SGField(gaussians_from_pixels(frame.rgb, frame.depth, frame.depth > 0, frame.K,
-                                          frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
-    torch.manual_seed(0)
-    decoder = SemanticDecoder(16, demo.num_classes)
-    return field, decoder, frame, cfg, demo.ignore_index
+    field, decoder = demo_field(demo, frame)
+    return field, decoder, frame, demo_config(), demo.ignore_index
 
 
 def test_host_reads_are_counted(host_reads):
