@@ -49,15 +49,21 @@ def check_tensor(
     return value
 
 
+def _as_int(name: str, v: object, expected: str = "an int") -> int:
+    """v as an int (ints, numpy integers, 0-d integer tensors; not bools), else a
+    ValueError naming the argument."""
+    try:
+        if isinstance(v, bool):
+            raise TypeError
+        return operator.index(v)
+    except TypeError:
+        raise ValueError(f"{name} must be {expected}, got {type(v).__name__}") from None
+
+
 def check_image_size(width: object, height: object) -> tuple[int, int]:
     sizes = []
     for name, v in (("width", width), ("height", height)):
-        try:
-            if isinstance(v, bool):
-                raise TypeError
-            size = operator.index(v)  # int, numpy integers, 0-d integer tensors
-        except TypeError:
-            raise ValueError(f"{name} must be an int, got {type(v).__name__}") from None
+        size = _as_int(name, v)
         if size <= 0:
             raise ValueError(f"{name} must be positive, got {size}")
         if size > 1 << 15:
@@ -210,14 +216,7 @@ def check_capacity(max_intersections: object) -> int | None:
             "max_intersections must be a host int, not a tensor on "
             f"{max_intersections.device}: reading it would make the call wait for the GPU"
         )
-    try:
-        if isinstance(max_intersections, bool):
-            raise TypeError
-        value = operator.index(max_intersections)  # ints, numpy ints, 0-dim CPU int tensors
-    except TypeError:
-        raise ValueError(
-            f"max_intersections must be None or an int, got {type(max_intersections).__name__}"
-        ) from None
+    value = _as_int("max_intersections", max_intersections, "None or an int")
     if value < 0:
         raise ValueError(f"max_intersections must be >= 0, got {value}")
     return value
