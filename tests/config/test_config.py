@@ -401,6 +401,9 @@ def test_dataset_settings_follow_the_paper():
     tum, kitchen = load_config("tum_fr2_xyz"), load_config("7scenes_redkitchen")
     assert (replica.tracking.iterations, replica.mapping.iterations) == (40, 60)
     assert replica.expansion.tau_unobs == 0.1
+    # Replica's semantic settings depart from the paper on purpose (configs/replica.yaml says why).
+    assert (replica.mapping.lr_feature, replica.mapping.weight_semantic) == (0.025, 0.2)
+    assert (scannet.mapping.lr_feature, scannet.mapping.weight_semantic) == (2.5e-3, 0.01)
     assert (scannet.tracking.iterations, scannet.mapping.iterations) == (100, 30)
     for real in (scannet, tum, kitchen):
         assert real.expansion.tau_unobs == 0.5
