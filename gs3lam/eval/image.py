@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -76,3 +77,48 @@ def iou_from_confusion(conf: torch.Tensor) -> tuple[float, dict[int, float]]:
     per_class = {int(c): float(tp[c] / union[c]) for c in present}
     miou = sum(per_class.values()) / len(per_class) if per_class else float("nan")
     return miou, per_class
+
+
+def near_class_boundary(labels: torch.Tensor) -> torch.Tensor:
+    """[H, W] bool: the pixels within 1 px of a class boundary of the label image, that is
+    those with a 4-neighbour of another label, and their 4-neighbours."""
+    edge = torch.zeros_like(labels, dtype=torch.bool)
+    across = labels[:, 1:] != labels[:, :-1]
+    down = labels[1:, :] != labels[:-1, :]
+    edge[:, 1:] |= across
+    edge[:, :-1] |= across
+    edge[1:, :] |= down
+    edge[:-1, :] |= down
+    near = edge.clone()
+    near[:, 1:] |= edge[:, :-1]
+    near[:, :-1] |= edge[:, 1:]
+    near[1:, :] |= edge[:-1, :]
+    near[:-1, :] |= edge[1:, :]
+    return near
+
+
+@dataclass
+class SemanticTally:
+    """Semantic counts summed over frames: the confusion matrix of all labelled pixels and of
+    those farther than 1 px from a ground-truth class boundary, and how many of the wrong
+    labels lie within that 1 px (where a sub-pixel misplacement of a boundary shows)."""
+
+    num_classes: int
+    ignore_index: int | None
+    confusion: torch.Tensor | None = None
+    confusion_away: torch.Tensor | None = None
+    wrong: int = 0
+    wrong_near_boundary: int = 0
+
+    def add(self, predicted: torch.Tensor, labels: torch.Tensor) -> None:
+        near = near_class_boundary(labels)
+        k, ignore = self.num_classes, self.ignore_index
+        conf = confusion_matrix(predicted, labels, k, ignore)
+        away = confusion_matrix(predicted[~near], labels[~near], k, ignore)
+        self.confusion = conf if self.confusion is None else self.confusion + conf
+        self.confusion_away = away if self.confusion_away is None else self.confusion_away + away
+        wrong = predicted != labels
+        if ignore is not None:
+            wrong &= labels != ignore
+        self.wrong += int(wrong.sum())
+        self.wrong_near_boundary += int((wrong & near).sum())

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from gs3lam.eval.image import confusion_matrix, depth_l1, iou_from_confusion, psnr, ssim
+from gs3lam.eval.image import SemanticTally, depth_l1, iou_from_confusion, psnr, ssim
 from gs3lam.eval.lpips_metric import load_lpips
 from gs3lam.eval.trajectory import (
     absolute_trajectory_error,
@@ -134,7 +134,7 @@ def _rendering_metrics(slam, ev: Evaluation, every: int, use_lpips: bool, metric
     frames = list(range(0, len(s.poses), max(1, every)))
     lpips_fn, lpips_reason = load_lpips(device) if use_lpips else (None, "skipped: --no-lpips")
     columns = {name: {} for name in ("psnr_db", "ssim", "depth_l1_cm", "lpips_alex")}
-    conf = None
+    tally = SemanticTally(slam.num_classes, seq.ignore_index)
     render_seconds = []
     picks = {int(j) for j in np.linspace(0, len(frames) - 1, min(SAMPLE_FRAMES, len(frames)))}
     with torch.no_grad():
@@ -155,8 +155,7 @@ def _rendering_metrics(slam, ev: Evaluation, every: int, use_lpips: bool, metric
             if slam.semantic and s.decoder is not None:
                 pred = s.decoder(r.features).argmax(-1)
                 if f.labels is not None:
-                    c = confusion_matrix(pred, f.labels, slam.num_classes, seq.ignore_index)
-                    conf = c if conf is None else conf + c
+                    tally.add(pred, f.labels)
             if j in picks:
                 ev.samples.append(FrameSample(
                     i, f.rgb.cpu().numpy(), f.depth.cpu().numpy(),
@@ -198,23 +197,41 @@ def _rendering_metrics(slam, ev: Evaluation, every: int, use_lpips: bool, metric
         "warm-up."
     )
     text["render_resolution"] = "[width, height] of the rendered frames."
-    if conf is not None:
-        miou, per_class = iou_from_confusion(conf)
-        names = seq.class_names or [str(k) for k in range(slam.num_classes)]
-        metrics["miou_percent"] = 100 * miou
-        metrics["iou_per_class_percent"] = {names[k]: 100 * v for k, v in per_class.items()}
-        text["miou_percent"] = (
-            "Mean IoU of the decoded argmax labels over classes present in the ground truth of "
-            "the evaluated frames (pixels summed over frames; ignore label excluded)."
-        )
-        text["iou_per_class_percent"] = (
-            "IoU = TP / (TP + FP + FN) per class present in the ground truth, same pixels."
-        )
-        ev.confusion = conf.numpy()
-        ev.class_names = list(names)
-        ev.class_colors = seq.class_colors
+    if tally.confusion is not None:
+        _semantic_metrics(slam, ev, tally, metrics, text)
     metrics["evaluated_frames"] = frames
     text["evaluated_frames"] = "Frames of the rendering metrics: every eval.every-th frame."
+
+
+def _semantic_metrics(slam, ev: Evaluation, tally: SemanticTally, metrics, text) -> None:
+    seq = slam.sequence
+    miou, per_class = iou_from_confusion(tally.confusion)
+    names = seq.class_names or [str(k) for k in range(slam.num_classes)]
+    metrics["miou_percent"] = 100 * miou
+    metrics["iou_per_class_percent"] = {names[k]: 100 * v for k, v in per_class.items()}
+    metrics["miou_away_from_boundaries_percent"] = 100 * iou_from_confusion(tally.confusion_away)[0]
+    metrics["semantic_errors_near_boundaries_percent"] = (
+        100 * tally.wrong_near_boundary / tally.wrong if tally.wrong else float("nan")
+    )
+    text["miou_percent"] = (
+        "Mean IoU of the decoded argmax labels over classes present in the ground truth of "
+        "the evaluated frames (pixels summed over frames; ignore label excluded)."
+    )
+    text["iou_per_class_percent"] = (
+        "IoU = TP / (TP + FP + FN) per class present in the ground truth, same pixels."
+    )
+    text["miou_away_from_boundaries_percent"] = (
+        "mIoU as above over the pixels farther than 1 px from a ground-truth class boundary "
+        "(a pixel with a 4-neighbour of another label, or a 4-neighbour of such a pixel)."
+    )
+    text["semantic_errors_near_boundaries_percent"] = (
+        "Share of the wrongly labelled pixels (ignore label excluded) that lie within 1 px of a "
+        "ground-truth class boundary: near 100 means boundaries a fraction of a pixel off, "
+        "not objects confused."
+    )
+    ev.confusion = tally.confusion.numpy()
+    ev.class_names = list(names)
+    ev.class_colors = seq.class_colors
 
 
 LOG_COLUMNS = ("tracking_loss", "mapping_loss", "gaussians", "added", "pruned",

@@ -62,6 +62,9 @@ def test_eval_rewrites_what_the_run_wrote(run_copy, caplog):
     assert 0 < m["ssim"] <= 1 and 0 <= m["miou_percent"] <= 100
     assert m["rpe_rotation_rmse_deg"] >= 0 and m["ate_max_cm"] >= m["ate_rmse_cm"]
     assert all(0 <= v <= 100 for v in m["iou_per_class_percent"].values())
+    assert 0 <= m["miou_away_from_boundaries_percent"] <= 100
+    near = m["semantic_errors_near_boundaries_percent"]
+    assert math.isnan(near) or 0 <= near <= 100  # NaN: no pixel labelled wrongly
     if isinstance(m["lpips_alex"], str):  # no lpips or no local weights here
         assert m["lpips_alex"].startswith("skipped: ")
     else:

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from gs3lam.eval.image import confusion_matrix, depth_l1, iou_from_confusion, psnr, ssim
+from gs3lam.eval.image import (
+    SemanticTally,
+    confusion_matrix,
+    depth_l1,
+    iou_from_confusion,
+    near_class_boundary,
+    psnr,
+    ssim,
+)
 
 C1, C2 = 0.01**2, 0.03**2
 
@@ -85,3 +93,44 @@ def test_iou_over_present_classes_with_ignored_and_absent_ones():
     miou_all, per_all = iou_from_confusion(confusion_matrix(pred, labels, 4, None))
     assert per_all[0] == 0.0 and len(per_all) == 3
     assert math.isnan(iou_from_confusion(torch.zeros(3, 3, dtype=torch.int64))[0])
+
+
+def test_near_class_boundary_is_the_edge_and_its_neighbours():
+    """A vertical boundary between columns 3 and 4 of an 8 x 8 image: the edge pixels are
+    columns 3 and 4, and within 1 px of them columns 2-5. A lone pixel of another class marks
+    itself, its 4 neighbours and their 4 neighbours (a diamond of radius 2)."""
+    labels = torch.zeros(8, 8, dtype=torch.int64)
+    labels[:, 4:] = 1
+    near = near_class_boundary(labels)
+    assert near[:, 2:6].all() and not near[:, :2].any() and not near[:, 6:].any()
+    dot = torch.zeros(9, 9, dtype=torch.int64)
+    dot[4, 4] = 3
+    near = near_class_boundary(dot)
+    rows, cols = torch.meshgrid(torch.arange(9), torch.arange(9), indexing="ij")
+    assert torch.equal(near, (rows - 4).abs() + (cols - 4).abs() <= 2)
+    assert not near_class_boundary(torch.full((5, 7), 2)).any()
+
+
+def test_semantic_tally_splits_errors_at_boundaries_from_the_rest():
+    """Two classes split at column 4 of 8 x 8 frames, ignore label 9 in one corner. Frame 1
+    moves the boundary one column (8 wrong pixels, all within 1 px of it); frame 2 also gets
+    a 2 x 2 wrong block far from it (4 more) and a wrong ignored pixel (not counted)."""
+    labels = torch.zeros(8, 8, dtype=torch.int64)
+    labels[:, 4:] = 1
+    labels[7, 0] = 9
+    shifted = labels.clone()
+    shifted[:, 3] = 1
+    tally = SemanticTally(num_classes=10, ignore_index=9)
+    tally.add(shifted, labels)
+    assert (tally.wrong, tally.wrong_near_boundary) == (8, 8)
+    # Away from the boundary every pixel is right: mIoU 1 there, less over all pixels.
+    assert iou_from_confusion(tally.confusion_away)[0] == 1.0
+    assert iou_from_confusion(tally.confusion)[0] < 1.0
+    blotched = shifted.clone()
+    blotched[0:2, 6:8] = 0
+    blotched[7, 0] = 1
+    tally.add(blotched, labels)
+    assert (tally.wrong, tally.wrong_near_boundary) == (8 + 12, 8 + 8)
+    assert int(tally.confusion.sum()) == 2 * 63
+    assert int(tally.confusion_away[1, 0]) == 4
+    assert iou_from_confusion(tally.confusion_away)[0] < 1.0
