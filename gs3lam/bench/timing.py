@@ -133,7 +133,7 @@ def time_rasterize(
     def forward_backward() -> None:
         for leaf in leaves.values():
             leaf.grad = None
-        _l1_of_outputs(rasterize_fn(**grad_inputs)).backward()
+        l1_of_outputs(rasterize_fn(**grad_inputs)).backward()
 
     forward_stats, forward_peak = _timed_with_peak_memory(forward, warmup, iters, device)
     backward_stats, backward_peak = _timed_with_peak_memory(forward_backward, warmup, iters, device)
@@ -145,7 +145,8 @@ def time_rasterize(
     )
 
 
-def _l1_of_outputs(output: Any) -> torch.Tensor:
+def l1_of_outputs(output: Any) -> torch.Tensor:
+    """The benchmarks' loss: sum over colour, features, depth and alpha of mean |output|."""
     terms = []
     for name in RENDERED_OUTPUTS:
         rendered = getattr(output, name, None)

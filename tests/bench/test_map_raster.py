@@ -1,0 +1,29 @@
+"""benchmarks/map_raster.py times a finished run's own map from its own poses."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "map_raster.py"
+
+
+def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_path):
+    out = tmp_path / "m.json"
+    cmd = [sys.executable, str(SCRIPT), str(demo_run), "--device", "cpu", "--frames", "3",
+           "--reps", "2", "--json", str(out)]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    # 4 frames in the run: 3 poses spread over them, first and last included.
+    assert result["frames"] == [0, 2, 3] and result["reps"] == 2
+    assert (result["width"], result["height"]) == (160, 120) and result["gaussians"] > 1000
+    for mode in ("forward", "forward_backward", "pose_backward"):
+        assert result[mode]["iters"] == 6 and result[mode]["median_ms"] > 0, mode
+        assert mode in done.stdout
+
+
+def test_map_raster_refuses_a_folder_that_is_no_run(tmp_path):
+    done = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path), "--device", "cpu"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode != 0 and "no config.yaml" in done.stderr
