@@ -1,4 +1,5 @@
-"""Per-frame rendering metrics: PSNR, SSIM, depth L1 and the semantic confusion matrix."""
+"""Per-frame rendering metrics: PSNR, SSIM, depth L1, the semantic confusion matrix and its
+split at ground-truth class boundaries."""
 
 from __future__ import annotations
 
