@@ -27,7 +27,7 @@ def main() -> None:
     p.add_argument("run_dir", help="output folder of gs3lam-run (checkpoint/ or map.ply)")
     p.add_argument("overrides", nargs="*", help="config overrides, e.g. data.root=... if moved")
     p.add_argument("--device", default="cuda")
-    p.add_argument("--frames", type=int, default=20, help="poses, spread evenly over the run")
+    p.add_argument("--frames", type=int, default=20, help="poses, spread evenly over the run's")
     p.add_argument("--reps", type=int, default=5, help="timed passes over those poses")
     p.add_argument("--json", default="bench_results/map_raster.json")
     a = p.parse_args()
@@ -64,7 +64,8 @@ def main() -> None:
         return run
 
     result = {"run_dir": str(a.run_dir), "device": str(device), "gaussians": m.num_gaussians,
-              "width": m.width, "height": m.height, "frames": picks, "reps": a.reps}  # fmt: skip
+              "width": m.width, "height": m.height, "pose_indices": picks,
+              "reps": a.reps}  # fmt: skip
     for mode in MODES:
         for viewmat in viewmats[:2]:  # warm-up: allocations, kernel loading
             step(mode, viewmat)()

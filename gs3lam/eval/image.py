@@ -81,8 +81,9 @@ def iou_from_confusion(conf: torch.Tensor) -> tuple[float, dict[int, float]]:
 
 
 def near_class_boundary(labels: torch.Tensor) -> torch.Tensor:
-    """[H, W] bool: the pixels within 1 px of a class boundary of the label image, that is
-    those with a 4-neighbour of another label, and their 4-neighbours."""
+    """[H, W] bool: the pixels at a class boundary of the label image, those with a
+    4-neighbour of another label (the ignore label counts as one), and their 4-neighbours: a
+    band about 4 px wide across a straight boundary."""
     edge = torch.zeros_like(labels, dtype=torch.bool)
     across = labels[:, 1:] != labels[:, :-1]
     down = labels[1:, :] != labels[:-1, :]
@@ -101,15 +102,17 @@ def near_class_boundary(labels: torch.Tensor) -> torch.Tensor:
 @dataclass
 class SemanticTally:
     """Semantic counts summed over frames: the confusion matrix of all labelled pixels and of
-    those farther than 1 px from a ground-truth class boundary, and how many of the wrong
-    labels lie within that 1 px (where a sub-pixel misplacement of a boundary shows)."""
+    those outside near_class_boundary's band, and how many labelled and how many wrongly
+    labelled pixels lie inside it (where a boundary drawn a pixel or two off shows)."""
 
     num_classes: int
     ignore_index: int | None
     confusion: torch.Tensor | None = None
     confusion_away: torch.Tensor | None = None
-    wrong: int = 0
-    wrong_near_boundary: int = 0
+    labelled_pixels: int = 0
+    labelled_pixels_near_boundary: int = 0
+    wrong_pixels: int = 0
+    wrong_pixels_near_boundary: int = 0
 
     def add(self, predicted: torch.Tensor, labels: torch.Tensor) -> None:
         near = near_class_boundary(labels)
@@ -118,8 +121,9 @@ class SemanticTally:
         away = confusion_matrix(predicted[~near], labels[~near], k, ignore)
         self.confusion = conf if self.confusion is None else self.confusion + conf
         self.confusion_away = away if self.confusion_away is None else self.confusion_away + away
-        wrong = predicted != labels
-        if ignore is not None:
-            wrong &= labels != ignore
-        self.wrong += int(wrong.sum())
-        self.wrong_near_boundary += int((wrong & near).sum())
+        labelled = torch.ones_like(near) if ignore is None else labels != ignore
+        wrong = labelled & (predicted != labels)
+        self.labelled_pixels += int(labelled.sum())
+        self.labelled_pixels_near_boundary += int((labelled & near).sum())
+        self.wrong_pixels += int(wrong.sum())
+        self.wrong_pixels_near_boundary += int((wrong & near).sum())

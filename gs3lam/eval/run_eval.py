@@ -210,8 +210,11 @@ def _semantic_metrics(slam, ev: Evaluation, tally: SemanticTally, metrics, text)
     metrics["miou_percent"] = 100 * miou
     metrics["iou_per_class_percent"] = {names[k]: 100 * v for k, v in per_class.items()}
     metrics["miou_away_from_boundaries_percent"] = 100 * iou_from_confusion(tally.confusion_away)[0]
-    metrics["semantic_errors_near_boundaries_percent"] = (
-        100 * tally.wrong_near_boundary / tally.wrong if tally.wrong else float("nan")
+    metrics["semantic_errors_near_boundaries_percent"] = _percent(
+        tally.wrong_pixels_near_boundary, tally.wrong_pixels
+    )
+    metrics["labelled_pixels_near_boundaries_percent"] = _percent(
+        tally.labelled_pixels_near_boundary, tally.labelled_pixels
     )
     text["miou_percent"] = (
         "Mean IoU of the decoded argmax labels over classes present in the ground truth of "
@@ -220,18 +223,31 @@ def _semantic_metrics(slam, ev: Evaluation, tally: SemanticTally, metrics, text)
     text["iou_per_class_percent"] = (
         "IoU = TP / (TP + FP + FN) per class present in the ground truth, same pixels."
     )
+    band = (
+        "the boundary band (ground-truth pixels with a 4-neighbour of another label, the "
+        "ignore label included, and their 4-neighbours: about 4 px wide across a boundary)"
+    )
     text["miou_away_from_boundaries_percent"] = (
-        "mIoU as above over the pixels farther than 1 px from a ground-truth class boundary "
-        "(a pixel with a 4-neighbour of another label, or a 4-neighbour of such a pixel)."
+        f"mIoU as above over the pixels outside {band}, averaged over the classes that have "
+        "ground truth there (a class thin enough to lie inside the band drops out); null "
+        "when no labelled pixel lies outside it."
     )
     text["semantic_errors_near_boundaries_percent"] = (
-        "Share of the wrongly labelled pixels (ignore label excluded) that lie within 1 px of a "
-        "ground-truth class boundary: near 100 means boundaries a fraction of a pixel off, "
-        "not objects confused."
+        f"Share of the wrongly labelled pixels (ignore label excluded) that lie in {band}; "
+        "to be read against labelled_pixels_near_boundaries_percent: far above it means "
+        "boundaries drawn a pixel or two off (or objects too thin to leave the band) rather "
+        "than objects confused. Null when no pixel is labelled wrongly."
+    )
+    text["labelled_pixels_near_boundaries_percent"] = (
+        f"Share of the labelled pixels (ignore label excluded) that lie in {band}."
     )
     ev.confusion = tally.confusion.numpy()
     ev.class_names = list(names)
     ev.class_colors = seq.class_colors
+
+
+def _percent(part: int, whole: int) -> float:
+    return 100 * part / whole if whole else float("nan")
 
 
 LOG_COLUMNS = ("tracking_loss", "mapping_loss", "gaussians", "added", "pruned",

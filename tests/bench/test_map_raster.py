@@ -15,8 +15,8 @@ def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_pa
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(out.read_text())
-    # 4 frames in the run: 3 poses spread over them, first and last included.
-    assert result["frames"] == [0, 2, 3] and result["reps"] == 2
+    # 4 poses in the run: 3 of them spread over it, first and last included.
+    assert result["pose_indices"] == [0, 2, 3] and result["reps"] == 2
     assert (result["width"], result["height"]) == (160, 120) and result["gaussians"] > 1000
     for mode in ("forward", "forward_backward", "pose_backward"):
         assert result[mode]["iters"] == 6 and result[mode]["median_ms"] > 0, mode

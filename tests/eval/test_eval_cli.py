@@ -46,7 +46,9 @@ def test_eval_rewrites_what_the_run_wrote(run_copy, caplog):
     # Re-rendering the reloaded map on the CPU is deterministic: the same numbers.
     assert set(m) == set(at_run_end)
     for key in ("ate_rmse_cm", "ate_rmse_unaligned_cm", "rpe_translation_rmse_cm", "psnr_db",
-                "ssim", "depth_l1_cm", "miou_percent", "total_seconds", "gaussians"):  # fmt: skip
+                "ssim", "depth_l1_cm", "miou_percent", "miou_away_from_boundaries_percent",
+                "semantic_errors_near_boundaries_percent", "total_seconds",
+                "gaussians"):  # fmt: skip
         assert m[key] == pytest.approx(at_run_end[key], rel=1e-6), key
     # The keys .ci/run prints stay top-level numbers.
     for key in ("ate_rmse_cm", "psnr_db", "miou_percent", "total_seconds"):
@@ -62,9 +64,10 @@ def test_eval_rewrites_what_the_run_wrote(run_copy, caplog):
     assert 0 < m["ssim"] <= 1 and 0 <= m["miou_percent"] <= 100
     assert m["rpe_rotation_rmse_deg"] >= 0 and m["ate_max_cm"] >= m["ate_rmse_cm"]
     assert all(0 <= v <= 100 for v in m["iou_per_class_percent"].values())
-    assert 0 <= m["miou_away_from_boundaries_percent"] <= 100
-    near = m["semantic_errors_near_boundaries_percent"]
-    assert math.isnan(near) or 0 <= near <= 100  # NaN: no pixel labelled wrongly
+    # The demo's 4 frames have boundaries, wrong labels and pixels away from boundaries.
+    for key in ("miou_away_from_boundaries_percent", "semantic_errors_near_boundaries_percent",
+                "labelled_pixels_near_boundaries_percent"):  # fmt: skip
+        assert isinstance(m[key], float) and 0 < m[key] <= 100, key
     if isinstance(m["lpips_alex"], str):  # no lpips or no local weights here
         assert m["lpips_alex"].startswith("skipped: ")
     else:

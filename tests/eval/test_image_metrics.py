@@ -122,7 +122,10 @@ def test_semantic_tally_splits_errors_at_boundaries_from_the_rest():
     shifted[:, 3] = 1
     tally = SemanticTally(num_classes=10, ignore_index=9)
     tally.add(shifted, labels)
-    assert (tally.wrong, tally.wrong_near_boundary) == (8, 8)
+    assert (tally.wrong_pixels, tally.wrong_pixels_near_boundary) == (8, 8)
+    # 63 labelled pixels; in the band: columns 2-5 (32) and, around the ignored corner pixel
+    # (whose edge counts too), (6, 0), (7, 1), (5, 0) and (6, 1).
+    assert (tally.labelled_pixels, tally.labelled_pixels_near_boundary) == (63, 36)
     # Away from the boundary every pixel is right: mIoU 1 there, less over all pixels.
     assert iou_from_confusion(tally.confusion_away)[0] == 1.0
     assert iou_from_confusion(tally.confusion)[0] < 1.0
@@ -130,7 +133,7 @@ def test_semantic_tally_splits_errors_at_boundaries_from_the_rest():
     blotched[0:2, 6:8] = 0
     blotched[7, 0] = 1
     tally.add(blotched, labels)
-    assert (tally.wrong, tally.wrong_near_boundary) == (8 + 12, 8 + 8)
+    assert (tally.wrong_pixels, tally.wrong_pixels_near_boundary) == (8 + 12, 8 + 8)
     assert int(tally.confusion.sum()) == 2 * 63
     assert int(tally.confusion_away[1, 0]) == 4
     assert iou_from_confusion(tally.confusion_away)[0] < 1.0
