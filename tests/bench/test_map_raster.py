@@ -5,7 +5,24 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "map_raster.py"
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """A finished 4-frame demo run, made in its own process. Made inside the test process
+    (tests/eval's fixture), it was followed by failures of tests/bench/test_memory.py's RSS
+    sampling in two CI runs out of two; the cause was not found."""
+    out = tmp_path_factory.mktemp("map_raster") / "run"
+    cmd = [sys.executable, "-m", "gs3lam.cli.run", "--config", "demo", "--output", str(out),
+           "--device", "cpu", "--no-progress", "data.last_frame=3", "eval.enabled=false",
+           "mapping.first_frame_iterations=10", "tracking.iterations=3",
+           "mapping.iterations=3"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return out
 
 
 def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_path):

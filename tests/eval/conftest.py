@@ -10,8 +10,7 @@ TINY_RUN = ("data.last_frame=3", "mapping.first_frame_iterations=20", "tracking.
 
 @pytest.fixture(scope="session")
 def demo_run(tmp_path_factory):
-    """Output folder of a finished tiny gs3lam-run on the demo scene (treat as read-only);
-    shared by the eval and benchmark tests."""
+    """Output folder of a finished tiny gs3lam-run on the demo scene (treat as read-only)."""
     from gs3lam.cli.run import main
     from gs3lam.rasterizer._native import native  # noqa: F401 - load before capsys (see slam/)
 
