@@ -20,7 +20,8 @@ def demo_run(tmp_path_factory):
            "--device", "cpu", "--no-progress", "data.last_frame=3", "eval.enabled=false",
            "mapping.first_frame_iterations=10", "tracking.iterations=3",
            "mapping.iterations=3"]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    # Not from the checkout's root, where -m would import the source folder (no gs3lam._C).
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=out.parent)
     assert done.returncode == 0, done.stderr[-2000:]
     return out
 
