@@ -29,6 +29,8 @@ def main() -> None:
     p.add_argument("--device", default="cuda")
     p.add_argument("--frames", type=int, default=20, help="poses, spread evenly over the run's")
     p.add_argument("--reps", type=int, default=5, help="timed passes over those poses")
+    p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES),
+                   help="what to time (one mode alone, e.g. under a kernel profiler)")  # fmt: skip
     p.add_argument("--json", default="bench_results/map_raster.json")
     a = p.parse_args()
     if a.frames < 1 or a.reps < 1:
@@ -66,7 +68,7 @@ def main() -> None:
     result = {"run_dir": str(a.run_dir), "device": str(device), "gaussians": m.num_gaussians,
               "width": m.width, "height": m.height, "pose_indices": picks,
               "reps": a.reps}  # fmt: skip
-    for mode in MODES:
+    for mode in a.modes:
         for viewmat in viewmats[:2]:  # warm-up: allocations, kernel loading
             step(mode, viewmat)()
         times = []
@@ -77,7 +79,7 @@ def main() -> None:
     print(f"{m.num_gaussians:,} Gaussians at {m.width}x{m.height} on {device}, "
           f"{len(picks)} poses x {a.reps} passes ({m.source})")  # fmt: skip
     print(f"{'':18}{'median ms':>11}{'p10':>9}{'p90':>9}")
-    for mode in MODES:
+    for mode in a.modes:
         r = result[mode]
         print(f"{mode:18}{r['median_ms']:11.3f}{r['p10_ms']:9.3f}{r['p90_ms']:9.3f}")
     out = Path(a.json)

@@ -45,3 +45,14 @@ def test_map_raster_refuses_a_folder_that_is_no_run(tmp_path):
     done = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path), "--device", "cpu"],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode != 0 and "no config.yaml" in done.stderr
+
+
+def test_map_raster_times_only_the_modes_asked_for(demo_run, tmp_path):
+    out = tmp_path / "m.json"
+    cmd = [sys.executable, str(SCRIPT), str(demo_run), "--device", "cpu", "--frames", "2",
+           "--reps", "1", "--modes", "pose_backward", "--json", str(out)]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["pose_backward"]["iters"] == 2
+    assert "forward" not in result and "forward_backward" not in result
