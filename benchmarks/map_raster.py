@@ -35,6 +35,7 @@ def main() -> None:
     a = p.parse_args()
     if a.frames < 1 or a.reps < 1:
         p.error("--frames and --reps must be >= 1")
+    modes = list(dict.fromkeys(a.modes))  # a mode named twice is timed once
     import gs3lam
     from gs3lam.bench.map_fps import load_run_map
     from gs3lam.bench.timing import DIFFERENTIABLE_INPUTS, l1_of_outputs, stats_of, time_calls
@@ -68,7 +69,7 @@ def main() -> None:
     result = {"run_dir": str(a.run_dir), "device": str(device), "gaussians": m.num_gaussians,
               "width": m.width, "height": m.height, "pose_indices": picks,
               "reps": a.reps}  # fmt: skip
-    for mode in a.modes:
+    for mode in modes:
         for viewmat in viewmats[:2]:  # warm-up: allocations, kernel loading
             step(mode, viewmat)()
         times = []
@@ -79,7 +80,7 @@ def main() -> None:
     print(f"{m.num_gaussians:,} Gaussians at {m.width}x{m.height} on {device}, "
           f"{len(picks)} poses x {a.reps} passes ({m.source})")  # fmt: skip
     print(f"{'':18}{'median ms':>11}{'p10':>9}{'p90':>9}")
-    for mode in a.modes:
+    for mode in modes:
         r = result[mode]
         print(f"{mode:18}{r['median_ms']:11.3f}{r['p10_ms']:9.3f}{r['p90_ms']:9.3f}")
     out = Path(a.json)
