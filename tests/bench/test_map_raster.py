@@ -26,19 +26,24 @@ def demo_run(tmp_path_factory):
     return out
 
 
-def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_path):
+def time_demo_map(run_dir, tmp_path, *args):
+    """map_raster.py on the CPU with these arguments: (its JSON, its stdout)."""
     out = tmp_path / "m.json"
-    cmd = [sys.executable, str(SCRIPT), str(demo_run), "--device", "cpu", "--frames", "3",
-           "--reps", "2", "--json", str(out)]  # fmt: skip
+    cmd = [sys.executable, str(SCRIPT), str(run_dir), "--device", "cpu", "--json", str(out),
+           *args]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    result = json.loads(out.read_text())
+    return json.loads(out.read_text()), done.stdout
+
+
+def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_path):
+    result, stdout = time_demo_map(demo_run, tmp_path, "--frames", "3", "--reps", "2")
     # 4 poses in the run: 3 of them spread over it, first and last included.
     assert result["pose_indices"] == [0, 2, 3] and result["reps"] == 2
     assert (result["width"], result["height"]) == (160, 120) and result["gaussians"] > 1000
     for mode in ("forward", "forward_backward", "pose_backward"):
         assert result[mode]["iters"] == 6 and result[mode]["median_ms"] > 0, mode
-        assert mode in done.stdout
+        assert mode in stdout
 
 
 def test_map_raster_refuses_a_folder_that_is_no_run(tmp_path):
@@ -48,11 +53,8 @@ def test_map_raster_refuses_a_folder_that_is_no_run(tmp_path):
 
 
 def test_map_raster_times_only_the_modes_asked_for(demo_run, tmp_path):
-    out = tmp_path / "m.json"
-    cmd = [sys.executable, str(SCRIPT), str(demo_run), "--device", "cpu", "--frames", "2",
-           "--reps", "1", "--modes", "pose_backward", "--json", str(out)]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    result = json.loads(out.read_text())
-    assert result["pose_backward"]["iters"] == 2
+    # Named twice, pose_backward is timed once: 2 poses x 1 pass.
+    result, stdout = time_demo_map(demo_run, tmp_path, "--frames", "2", "--reps", "1",
+                                   "--modes", "pose_backward", "pose_backward")  # fmt: skip
+    assert result["pose_backward"]["iters"] == 2 and stdout.count("pose_backward") == 1
     assert "forward" not in result and "forward_backward" not in result
