@@ -1,0 +1,119 @@
+"""How the CUDA blending kernels' warps meet a scene's Gaussians. A block blends one 16 x 16
+tile, its 8 warps of 32 pixels walking the tile's list in lockstep; for each warp and entry this
+counts the warp's pixels that take the entry (alpha >= 1/255, before the pixel stops). A warp
+step without one costs the alpha test alone; one with a contributor costs the whole
+contribution in the forward, and a reduce-scatter of the gradient in the backward. Two ways of
+laying a warp on the tile are compared: two rows of 16 pixels, or an 8 x 4 block. Runs the
+native stages on any device (the CPU's tile lists are the CUDA ones); no timing.
+
+    python benchmarks/warp_stats.py --n 300000 1000000 --res 1200x680
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import torch
+
+TILE = 16
+WARP = 32
+
+
+def layouts() -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """Per layout, the (x, y) offset in the tile of each of the block's 256 threads."""
+    t = torch.arange(TILE * TILE)
+    warp, lane = t // WARP, t % WARP
+    return {
+        "rows 16x2": (t % TILE, t // TILE),
+        "blocks 8x4": ((warp % 2) * 8 + lane % 8, (warp // 2) * 4 + lane // 8),
+    }
+
+
+def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
+    """Per layout, a histogram over warp steps (tile entries x warps) of how many of the
+    warp's lanes take the entry: [33] int64, index = lanes. Alpha as the blend computes it,
+    with torch's exp (the kernels' exponential differs in the last bits, so a pixel at the
+    1/255 threshold may count differently)."""
+    ids, starts = bins.sorted_ids.long().cpu(), bins.tile_starts.cpu()
+    mean, conic = proj.means2d.cpu(), proj.conics.cpu()
+    opacity, last = proj.opacities.reshape(-1).cpu(), n_contrib.cpu()
+    tiles_x = math.ceil(width / TILE)
+    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in layouts()}
+    for tile in range(starts.numel() - 1):
+        a, b = int(starts[tile]), int(starts[tile + 1])
+        if a == b:
+            continue
+        g = ids[a:b]
+        x0, y0 = (tile % tiles_x) * TILE, (tile // tiles_x) * TILE
+        for name, (ox, oy) in layouts().items():
+            px, py = x0 + ox, y0 + oy
+            inside = (px < width) & (py < height)
+            dx = px.float()[None] - mean[g, 0, None]
+            dy = py.float()[None] - mean[g, 1, None]
+            power = (-0.5 * (conic[g, 0, None] * dx * dx + conic[g, 2, None] * dy * dy)
+                     - conic[g, 1, None] * dx * dy)  # fmt: skip
+            alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=0.99)
+            stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
+            takes = ((power >= -4.5) & (alpha >= 1 / 255) & inside[None]
+                     & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
+            lanes = takes.reshape(b - a, -1, WARP).sum(-1).reshape(-1)
+            hist[name] += torch.bincount(lanes, minlength=WARP + 1)
+    return hist
+
+
+def summary(hist: torch.Tensor) -> dict[str, float]:
+    steps = int(hist.sum())
+    busy = int(hist[1:].sum())
+    lanes = int((hist * torch.arange(WARP + 1)).sum())
+    share = (lambda k: float(hist[1 : k + 1].sum()) / busy) if busy else (lambda k: 0.0)
+    return {
+        "warp_steps": steps,
+        "with_contributor": busy,
+        "with_contributor_share": busy / steps if steps else 0.0,
+        "contributions": lanes,
+        "mean_lanes": lanes / busy if busy else 0.0,
+        "at_most_2_lanes_share": share(2),
+        "at_most_8_lanes_share": share(8),
+        "full_warp_share": float(hist[WARP]) / busy if busy else 0.0,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--n", type=int, nargs="+", default=[300_000, 1_000_000])
+    p.add_argument("--res", default="1200x680")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--json", default="bench_results/warp_stats.json")
+    a = p.parse_args()
+    from gs3lam.bench.boxroom import make_boxroom
+    from gs3lam.rasterizer import stages
+
+    w, h = (int(v) for v in a.res.split("x"))
+    dev = torch.device(a.device)
+    rows = []
+    print(f"{'N':>9} {'layout':>11} {'warp steps':>11} {'with any':>9} {'lanes':>6} "
+          f"{'<=2':>6} {'<=8':>6} {'full':>6}")  # fmt: skip
+    for n in a.n:
+        s = make_boxroom(n, w, h, device=dev)
+        cam = stages.Camera(s.viewmat, s.K, w, h, 0.01, 1e10)
+        bg = torch.zeros(3, device=dev)
+        proj = stages.project(s.means, s.quats, s.scales, s.opacities, cam,
+                              (s.colors, s.features, bg))  # fmt: skip
+        bins = stages.bin_gaussians(proj, cam)
+        blended = stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
+        for name, hist in contributing_lanes(proj, bins, blended.n_contrib, w, h).items():
+            r = {"n": n, "width": w, "height": h, "layout": name, **summary(hist)}
+            rows.append(r)
+            print(f"{n:>9} {name:>11} {r['warp_steps']:>11} {r['with_contributor_share']:>9.1%} "
+                  f"{r['mean_lanes']:>6.1f} {r['at_most_2_lanes_share']:>6.1%} "
+                  f"{r['at_most_8_lanes_share']:>6.1%} {r['full_warp_share']:>6.1%}")  # fmt: skip
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps({"benchmark": "warp_stats", "results": rows}, indent=2))
+    print(f"wrote {a.json}")
+
+
+if __name__ == "__main__":
+    main()
