@@ -18,6 +18,8 @@ from pathlib import Path
 
 import torch
 
+from gs3lam.rasterizer.reference import ALPHA_MAX, ALPHA_MIN, SIGMA_EXTENT
+
 TILE = 16
 WARP = 32
 
@@ -41,23 +43,24 @@ def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.
     mean, conic = proj.means2d.cpu(), proj.conics.cpu()
     opacity, last = proj.opacities.reshape(-1).cpu(), n_contrib.cpu()
     tiles_x = math.ceil(width / TILE)
-    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in layouts()}
+    offsets = layouts()
+    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in offsets}
     for tile in range(starts.numel() - 1):
         a, b = int(starts[tile]), int(starts[tile + 1])
         if a == b:
             continue
         g = ids[a:b]
         x0, y0 = (tile % tiles_x) * TILE, (tile // tiles_x) * TILE
-        for name, (ox, oy) in layouts().items():
+        for name, (ox, oy) in offsets.items():
             px, py = x0 + ox, y0 + oy
             inside = (px < width) & (py < height)
             dx = px.float()[None] - mean[g, 0, None]
             dy = py.float()[None] - mean[g, 1, None]
             power = (-0.5 * (conic[g, 0, None] * dx * dx + conic[g, 2, None] * dy * dy)
                      - conic[g, 1, None] * dx * dy)  # fmt: skip
-            alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=0.99)
+            alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=ALPHA_MAX)
             stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
-            takes = ((power >= -4.5) & (alpha >= 1 / 255) & inside[None]
+            takes = ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
                      & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
             lanes = takes.reshape(b - a, -1, WARP).sum(-1).reshape(-1)
             hist[name] += torch.bincount(lanes, minlength=WARP + 1)
@@ -68,7 +71,10 @@ def summary(hist: torch.Tensor) -> dict[str, float]:
     steps = int(hist.sum())
     busy = int(hist[1:].sum())
     lanes = int((hist * torch.arange(WARP + 1)).sum())
-    share = (lambda k: float(hist[1 : k + 1].sum()) / busy) if busy else (lambda k: 0.0)
+
+    def share(most_lanes: int) -> float:  # of the steps with a contributor
+        return float(hist[1 : most_lanes + 1].sum()) / busy if busy else 0.0
+
     return {
         "warp_steps": steps,
         "with_contributor": busy,
