@@ -24,14 +24,12 @@ TILE = 16
 WARP = 32
 
 
-def layouts() -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-    """Per layout, the (x, y) offset in the tile of each of the block's 256 threads."""
+def layouts() -> dict[str, torch.Tensor]:
+    """Per layout, the pixel (row-major index in the tile) of each of the block's 256 threads."""
     t = torch.arange(TILE * TILE)
     warp, lane = t // WARP, t % WARP
-    return {
-        "rows 16x2": (t % TILE, t // TILE),
-        "blocks 8x4": ((warp % 2) * 8 + lane % 8, (warp // 2) * 4 + lane // 8),
-    }
+    blocks_x, blocks_y = (warp % 2) * 8 + lane % 8, (warp // 2) * 4 + lane // 8
+    return {"rows 16x2": t, "blocks 8x4": blocks_y * TILE + blocks_x}
 
 
 def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
@@ -43,28 +41,46 @@ def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.
     mean, conic = proj.means2d.cpu(), proj.conics.cpu()
     opacity, last = proj.opacities.reshape(-1).cpu(), n_contrib.cpu()
     tiles_x = math.ceil(width / TILE)
-    offsets = layouts()
-    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in offsets}
+    threads = layouts()
+    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in threads}
+    pixel = torch.arange(TILE * TILE)
     for tile in range(starts.numel() - 1):
         a, b = int(starts[tile]), int(starts[tile + 1])
         if a == b:
             continue
         g = ids[a:b]
-        x0, y0 = (tile % tiles_x) * TILE, (tile // tiles_x) * TILE
-        for name, (ox, oy) in offsets.items():
-            px, py = x0 + ox, y0 + oy
-            inside = (px < width) & (py < height)
-            dx = px.float()[None] - mean[g, 0, None]
-            dy = py.float()[None] - mean[g, 1, None]
-            power = (-0.5 * (conic[g, 0, None] * dx * dx + conic[g, 2, None] * dy * dy)
-                     - conic[g, 1, None] * dx * dy)  # fmt: skip
-            alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=ALPHA_MAX)
-            stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
-            takes = ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
-                     & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
-            lanes = takes.reshape(b - a, -1, WARP).sum(-1).reshape(-1)
+        # Which of the tile's pixels (row-major) take which entry; each layout then groups
+        # the same pixels into its own warps.
+        px = (tile % tiles_x) * TILE + pixel % TILE
+        py = (tile // tiles_x) * TILE + pixel // TILE
+        inside = (px < width) & (py < height)
+        dx = px.float()[None] - mean[g, 0, None]
+        dy = py.float()[None] - mean[g, 1, None]
+        power = (-0.5 * (conic[g, 0, None] * dx * dx + conic[g, 2, None] * dy * dy)
+                 - conic[g, 1, None] * dx * dy)  # fmt: skip
+        alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=ALPHA_MAX)
+        stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
+        takes = ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
+                 & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
+        for name, of_thread in threads.items():
+            lanes = takes[:, of_thread].reshape(b - a, -1, WARP).sum(-1).reshape(-1)
             hist[name] += torch.bincount(lanes, minlength=WARP + 1)
     return hist
+
+
+def tile_walk(n: int, width: int, height: int, device: torch.device):
+    """The box room of n Gaussians through the native stages: (projection, bins, n_contrib)."""
+    from gs3lam.bench.boxroom import make_boxroom
+    from gs3lam.rasterizer import stages
+
+    s = make_boxroom(n, width, height, device=device)
+    cam = stages.Camera(s.viewmat, s.K, width, height, 0.01, 1e10)
+    bg = torch.zeros(3, device=device)
+    proj = stages.project(s.means, s.quats, s.scales, s.opacities, cam,
+                          (s.colors, s.features, bg))  # fmt: skip
+    bins = stages.bin_gaussians(proj, cam)
+    blended = stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
+    return proj, bins, blended.n_contrib
 
 
 def summary(hist: torch.Tensor) -> dict[str, float]:
@@ -94,23 +110,13 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--json", default="bench_results/warp_stats.json")
     a = p.parse_args()
-    from gs3lam.bench.boxroom import make_boxroom
-    from gs3lam.rasterizer import stages
-
     w, h = (int(v) for v in a.res.split("x"))
-    dev = torch.device(a.device)
     rows = []
     print(f"{'N':>9} {'layout':>11} {'warp steps':>11} {'with any':>9} {'lanes':>6} "
           f"{'<=2':>6} {'<=8':>6} {'full':>6}")  # fmt: skip
     for n in a.n:
-        s = make_boxroom(n, w, h, device=dev)
-        cam = stages.Camera(s.viewmat, s.K, w, h, 0.01, 1e10)
-        bg = torch.zeros(3, device=dev)
-        proj = stages.project(s.means, s.quats, s.scales, s.opacities, cam,
-                              (s.colors, s.features, bg))  # fmt: skip
-        bins = stages.bin_gaussians(proj, cam)
-        blended = stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
-        for name, hist in contributing_lanes(proj, bins, blended.n_contrib, w, h).items():
+        proj, bins, n_contrib = tile_walk(n, w, h, torch.device(a.device))
+        for name, hist in contributing_lanes(proj, bins, n_contrib, w, h).items():
             r = {"n": n, "width": w, "height": h, "layout": name, **summary(hist)}
             rows.append(r)
             print(f"{n:>9} {name:>11} {r['warp_steps']:>11} {r['with_contributor_share']:>9.1%} "

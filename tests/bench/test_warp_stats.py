@@ -40,24 +40,16 @@ def test_a_small_gaussian_meets_one_8x4_block_but_two_16x2_rows():
 
 
 def test_counts_match_a_pixel_by_pixel_count_on_the_box_room():
-    from gs3lam.bench.boxroom import make_boxroom
-    from gs3lam.rasterizer import stages
-
     w, h = 40, 24  # partial tiles on both axes
-    s = make_boxroom(400, w, h, device=torch.device("cpu"))
-    cam = stages.Camera(s.viewmat, s.K, w, h, 0.01, 1e10)
-    bg = torch.zeros(3)
-    proj = stages.project(s.means, s.quats, s.scales, s.opacities, cam, (s.colors, s.features, bg))
-    bins = stages.bin_gaussians(proj, cam)
-    blended = stages.blend(proj, bins, s.opacities, s.colors, s.features, bg, cam)
-    hist = warp_stats.contributing_lanes(proj, bins, blended.n_contrib, w, h)
+    proj, bins, n_contrib = warp_stats.tile_walk(400, w, h, torch.device("cpu"))
+    hist = warp_stats.contributing_lanes(proj, bins, n_contrib, w, h)
 
     expected = 0
     ids, starts = bins.sorted_ids.long(), bins.tile_starts
     for y in range(h):
         for x in range(w):
             tile = (y // 16) * 3 + x // 16
-            entries = ids[int(starts[tile]) : int(starts[tile + 1])][: blended.n_contrib[y, x]]
+            entries = ids[int(starts[tile]) : int(starts[tile + 1])][: n_contrib[y, x]]
             for g in entries.tolist():
                 dx, dy = x - float(proj.means2d[g, 0]), y - float(proj.means2d[g, 1])
                 a, b, c = proj.conics[g].tolist()
