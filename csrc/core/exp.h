@@ -13,7 +13,11 @@ namespace gs3lam {
 
 GS3LAM_HD float exp_approx(float x) {
 #if defined(__CUDA_ARCH__)
-  return __expf(x);  // the GPU's special-function unit: one instruction, ~2 ulp
+  // The special-function unit's 2^x (~2 ulp), flushing subnormals: __expf's
+  // guard for results below 2^-126 costs three instructions and never fires here.
+  float y;
+  asm("ex2.approx.ftz.f32 %0, %1;" : "=f"(y) : "f"(x * 1.44269504088896341f));
+  return y;
 #else
   // x = n ln2 + r, |r| <= ln2 / 2; n rounded with the 1.5 * 2^23 trick.
   const float kRound = 12582912.0f;

@@ -6,7 +6,7 @@ namespace gs3lam::cuda {
 
 namespace {
 
-// Gradient components per Gaussian, in this order in the shared sums; the
+// Gradient components per Gaussian, in this order in the warp sums; the
 // geometry (what tracking needs) comes first.
 constexpr int kGradMean = 0, kGradConic = 2, kGradDepth = 5, kGradOpacity = 6, kGradColor = 7,
               kGradFeature = 10;
@@ -15,24 +15,44 @@ constexpr int next_pow2(int v) {
   return v <= 1 ? 1 : 2 * next_pow2((v + 1) / 2);
 }
 
+// Where component c of each Gaussian's gradient goes: base + stride * gid
+// (base null for a padded feature). Fixed per lane, so found once per thread.
+struct GradientTarget {
+  float* base;
+  int64_t stride;
+};
+
+__device__ __forceinline__ GradientTarget gradient_target(const BlendInputs& in,
+                                                          const BlendInputGradients& out, int c,
+                                                          int f_offset, int f_count) {
+  if (c < kGradConic) return {out.means2d + (c - kGradMean), 2};
+  if (c < kGradDepth) return {out.conics + (c - kGradConic), 3};
+  if (c == kGradDepth) return {out.depths, 1};
+  if (c == kGradOpacity) return {out.opacities, 1};
+  if (c < kGradFeature) return {out.colors + (c - kGradColor), 3};
+  if (c - kGradFeature < f_count)
+    return {out.features + f_offset + (c - kGradFeature), in.n_features};
+  return {nullptr, 0};
+}
+
 // One block per tile, one thread per pixel, back to front over the tile's list
 // (the transmittance recovered by division). All threads walk the same entries
 // in lockstep: each Gaussian's gradient components are summed across the warp
-// with one reduce-scatter, the warps' sums meet in shared memory, and each
-// batch ends with one global atomicAdd per touched Gaussian and component.
+// with one reduce-scatter, and the lane holding a component's sum adds it to
+// global memory (a fire-and-forget reduction, where float atomics in shared
+// memory would be compare-and-swap loops).
 // kGeometryOnly (camera tracking) sums mean2d, conic and depth only.
 template <int NC, bool kGeometryOnly>
 __global__ void __launch_bounds__(kBlockPixels)
     blend_backward_kernel(int width, int height, BlendInputs in, const float* transmittance,
                           const int32_t* n_contrib, BlendGradients up, BlendInputGradients out,
                           int f_offset, int f_count, bool base_pass) {
-  constexpr int kBatch = backward_batch_size<NC>();
+  constexpr int kBatch = batch_size<NC>();
   constexpr int kCh = 4 + NC;
   constexpr int kGrads = kGeometryOnly ? kGradOpacity : kGradFeature + NC;
   constexpr int kChunk = kGrads >= 32 ? 32 : next_pow2(kGrads);
   constexpr int kPadded = (kGrads + kChunk - 1) / kChunk * kChunk;
   __shared__ Batch<NC, kBatch> batch;
-  __shared__ float sums[kBatch][kGrads];
   __shared__ int max_last;
   const PixelOfTile pix = pixel_of_block(width, height, in.tile_order);
   const int64_t start = in.tile_starts[pix.tile];
@@ -73,6 +93,15 @@ __global__ void __launch_bounds__(kBlockPixels)
   atomicMax(&max_last, last);
   __syncthreads();
 
+  // The component this lane sums in each chunk of the reduce-scatter, and where it goes.
+  GradientTarget targets[kPadded / kChunk];
+#pragma unroll
+  for (int part = 0; part < kPadded / kChunk; ++part) {
+    const int c = part * kChunk + reduce_scatter_component<kChunk>(lane);
+    targets[part] = lane < kChunk && c < kGrads ? gradient_target(in, out, c, f_offset, f_count)
+                                                : GradientTarget{nullptr, 0};
+  }
+
   float T = T_final;
   // g . (blend of the channels behind the current entry): all the backward
   // needs of that blend, so one register instead of kCh.
@@ -81,10 +110,9 @@ __global__ void __launch_bounds__(kBlockPixels)
   for (int64_t stop = max_last; stop > 0; stop -= kBatch) {
     const int64_t first = stop > kBatch ? stop - kBatch : 0;  // list indices [first, stop)
     const int count = static_cast<int>(stop - first);
-    __syncthreads();  // the previous batch is flushed
+    __syncthreads();  // every warp is done with the previous batch
     if (threadIdx.x < count) {
       stage_gaussian<NC>(in, start + first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
-      for (int c = 0; c < kGrads; ++c) sums[threadIdx.x][c] = 0.0f;
     }
     __syncthreads();
     for (int k = count - 1; k >= 0; --k) {
@@ -103,7 +131,9 @@ __global__ void __launch_bounds__(kBlockPixels)
       for (int c = 0; c < kPadded; ++c) v[c] = 0.0f;
       if (contributes) {
         const float one_minus = 1.0f - s.alpha;
-        T /= one_minus;
+        // one_minus lies in [0.01, 1): the hardware reciprocal (2 ulp) is enough.
+        const float inv_one_minus = __fdividef(1.0f, one_minus);
+        T *= inv_one_minus;
         const float w = s.alpha * T;
         float vals_dot_g = 0.0f;
 #pragma unroll
@@ -114,7 +144,7 @@ __global__ void __launch_bounds__(kBlockPixels)
           vals_dot_g += v.z * g[4 * q + 2];
           vals_dot_g += v.w * g[4 * q + 3];
         }
-        const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final / one_minus;
+        const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final * inv_one_minus;
         behind = s.alpha * vals_dot_g + one_minus * behind;
         const AlphaGradient ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
         v[kGradMean] = ag.mean2d.x;
@@ -137,34 +167,13 @@ __global__ void __launch_bounds__(kBlockPixels)
 #pragma unroll
         for (int j = 0; j < kChunk; ++j) chunk[j] = v[part * kChunk + j];
         const float sum = warp_reduce_scatter<kChunk>(chunk, lane);
-        const int c = part * kChunk + reduce_scatter_component<kChunk>(lane);
-        if (lane < kChunk && c < kGrads && sum != 0.0f) atomicAdd(&sums[k][c], sum);
+        const GradientTarget& t = targets[part];
+        if (t.base != nullptr && sum != 0.0f) {
+          float* target = t.base + t.stride * batch.id[k];
+          __builtin_assume(__isGlobal(target));  // else a generic atomic, with address checks
+          atomicAdd(target, sum);
+        }
       }
-    }
-    __syncthreads();
-    // Flush the batch's sums: one global atomic per touched Gaussian and component.
-    for (int i = threadIdx.x; i < count * kGrads; i += kBlockPixels) {
-      const int k = i / kGrads, c = i % kGrads;
-      const float v = sums[k][c];
-      if (v == 0.0f) continue;
-      const int64_t gid = batch.id[k];
-      float* target;
-      if (c < kGradConic)
-        target = out.means2d + 2 * gid + (c - kGradMean);
-      else if (c < kGradDepth)
-        target = out.conics + 3 * gid + (c - kGradConic);
-      else if (c == kGradDepth)
-        target = out.depths + gid;
-      else if (c == kGradOpacity)
-        target = out.opacities + gid;
-      else if (c < kGradFeature)
-        target = out.colors + 3 * gid + (c - kGradColor);
-      else if (c - kGradFeature < f_count)
-        target = out.features + static_cast<int64_t>(in.n_features) * gid + f_offset +
-                 (c - kGradFeature);
-      else
-        continue;
-      atomicAdd(target, v);
     }
   }
 }

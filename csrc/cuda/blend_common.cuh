@@ -24,13 +24,6 @@ constexpr int batch_size() {
   return NC <= 16 ? 256 : (NC <= 32 ? 128 : 64);
 }
 
-// The backward also keeps per-Gaussian gradient sums of the batch in shared
-// memory, so it stages half as many.
-template <int NC>
-constexpr int backward_batch_size() {
-  return batch_size<NC>() / 2;
-}
-
 // One batch in shared memory, laid out for 128-bit broadcast loads: the
 // alpha test reads geom and geom2, a contribution the channel vectors.
 template <int NC, int Size = batch_size<NC>()>
@@ -50,14 +43,26 @@ struct PixelOfTile {
   bool inside;
 };
 
+// Each warp takes an 8 x 4 block of the tile's pixels rather than two rows of 16: a
+// small Gaussian's footprint then meets fewer warps, and a warp that it misses skips it
+// as a whole.
+constexpr int kWarpWidth = 8, kWarpHeight = 4;
+static_assert(kWarpWidth * kWarpHeight == 32 && kTileSize % kWarpWidth == 0 &&
+                  kTileSize % kWarpHeight == 0,
+              "a tile is made of whole warp blocks");
+
 // Block b renders tile tile_order[b] (row-major when null).
 __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
                                                       const int32_t* tile_order) {
   const int tiles_x = (width + kTileSize - 1) / kTileSize;
+  constexpr int kWarpsAcross = kTileSize / kWarpWidth;
+  const int warp = threadIdx.x / 32, lane = threadIdx.x % 32;
   PixelOfTile p;
   p.tile = tile_order != nullptr ? tile_order[blockIdx.x] : blockIdx.x;
-  p.px = static_cast<int>(p.tile % tiles_x) * kTileSize + threadIdx.x % kTileSize;
-  p.py = static_cast<int>(p.tile / tiles_x) * kTileSize + threadIdx.x / kTileSize;
+  p.px = static_cast<int>(p.tile % tiles_x) * kTileSize + (warp % kWarpsAcross) * kWarpWidth +
+         lane % kWarpWidth;
+  p.py = static_cast<int>(p.tile / tiles_x) * kTileSize + (warp / kWarpsAcross) * kWarpHeight +
+         lane / kWarpWidth;
   p.inside = p.px < width && p.py < height;
   return p;
 }
