@@ -1,6 +1,6 @@
 """Where a SLAM iteration spends its time: the first frames of a run configuration, then one
-more frame (tracking, expansion, mapping) under torch.profiler, ops ranked by device time
-(CUDA) or CPU time, with the share of gs3lam's own kernels.
+more frame (tracking, expansion, mapping) under torch.profiler: on CUDA the kernels ranked by
+GPU time, on the CPU the ops by CPU time, with the share of gs3lam's rasterizer.
 
     python benchmarks/profile_slam.py replica data.root=/data/Replica/office0 --frames 3
 """
@@ -12,6 +12,17 @@ import json
 from pathlib import Path
 
 import torch
+from torch.autograd import DeviceType
+
+
+def ranked_events(averages, cuda: bool) -> list:
+    """The profiled events that took time, longest first. On CUDA only the device's own
+    (kernels, copies, memsets): an operator's self device time is that of the kernels it
+    launched, which are listed too, so counting both would count the GPU's work twice."""
+    time_of = "self_device_time_total" if cuda else "self_cpu_time_total"
+    events = [e for e in averages if getattr(e, time_of, 0) > 0
+              and not (cuda and e.device_type == DeviceType.CPU)]  # fmt: skip
+    return sorted(events, key=lambda e: getattr(e, time_of), reverse=True)
 
 
 def main() -> None:
@@ -46,8 +57,7 @@ def main() -> None:
         if cuda:
             torch.cuda.synchronize(device)
     time_of = "self_device_time_total" if cuda else "self_cpu_time_total"
-    events = [e for e in prof.key_averages() if getattr(e, time_of, 0) > 0]
-    events.sort(key=lambda e: getattr(e, time_of), reverse=True)
+    events = ranked_events(prof.key_averages(), cuda)
     total_us = sum(getattr(e, time_of) for e in events)
     # The rasterizer: its CUDA kernels, or on the CPU its autograd nodes (native code inside).
     ours_us = sum(getattr(e, time_of) for e in events

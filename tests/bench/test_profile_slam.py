@@ -1,11 +1,18 @@
 """benchmarks/profile_slam.py runs on the demo scene and ranks real ops."""
 
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
+
+from torch.autograd import DeviceType
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "profile_slam.py"
+spec = importlib.util.spec_from_file_location("profile_slam", SCRIPT)
+profile_slam = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(profile_slam)
 
 
 def test_profile_slam_on_the_demo_writes_its_ranking(tmp_path):
@@ -25,3 +32,25 @@ def test_profile_slam_on_the_demo_writes_its_ranking(tmp_path):
     assert forward and forward[0]["calls"] >= 7
     assert 0 < result["gs3lam_percent"] <= 100
     assert "rasterizer" in done.stdout
+
+
+def test_on_cuda_an_operator_and_the_kernels_it_launched_are_counted_once():
+    def event(key, device_type, device_us, cpu_us):
+        return SimpleNamespace(
+            key=key, device_type=device_type, self_device_time_total=device_us,
+            self_cpu_time_total=cpu_us)  # fmt: skip
+
+    averages = [
+        event("RasterizeGaussians", DeviceType.CPU, 150.0, 40.0),  # its kernels' time, again
+        event("gs3lam::cuda::blend_forward_kernel", DeviceType.CUDA, 100.0, 0.0),
+        event("gs3lam::cuda::project_forward_kernel", DeviceType.CUDA, 50.0, 0.0),
+        event("Memset (Device)", DeviceType.CUDA, 5.0, 0.0),
+        event("aten::empty", DeviceType.CPU, 0.0, 3.0),
+    ]
+    kernels = profile_slam.ranked_events(averages, cuda=True)
+    assert [e.key for e in kernels] == [
+        "gs3lam::cuda::blend_forward_kernel", "gs3lam::cuda::project_forward_kernel",
+        "Memset (Device)"]  # fmt: skip
+    assert sum(e.self_device_time_total for e in kernels) == 155.0
+    ops = profile_slam.ranked_events(averages, cuda=False)
+    assert [e.key for e in ops] == ["RasterizeGaussians", "aten::empty"]
