@@ -5,18 +5,27 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 
+from gs3lam.rasterizer._native import native
+
+
+@functools.lru_cache(maxsize=8)
+def _window_taps(size: int, sigma: float, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """The normalised 1-D Gaussian window, [size] on the CPU (computed in float64)."""
+    x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    return (g / g.sum()).to(dtype)
+
 
 @functools.lru_cache(maxsize=8)
 def _gaussian_windows(size: int, sigma: float, channels: int, device: str, dtype: torch.dtype):
-    """The 1-D window (normalised) as conv2d weights for rows, [channels, 1, 1, size], and
-    for columns, [channels, 1, size, 1]."""
-    x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
-    g = torch.exp(-(x**2) / (2 * sigma**2))
-    g = (g / g.sum()).to(device=device, dtype=dtype)
+    """The 1-D window as conv2d weights for rows, [channels, 1, 1, size], and for
+    columns, [channels, 1, size, 1]."""
+    g = _window_taps(size, sigma).to(device=device, dtype=dtype)
     row = g.reshape(1, 1, 1, size).expand(channels, 1, 1, size).contiguous()
     return row, row.transpose(2, 3).contiguous()
 
@@ -54,7 +63,7 @@ class SsimTarget:
     @staticmethod
     def of(img: torch.Tensor, window: int = 11, sigma: float = 1.5) -> SsimTarget:
         """img: [H, W, C] in [0, 1]."""
-        b = img.detach().permute(2, 0, 1)[None]
+        b = img.detach().permute(2, 0, 1)[None].contiguous()  # planes, as the native loss reads
         mu, mean_sq = _blur(torch.cat([b, b * b], dim=1), window, sigma).chunk(2, dim=1)
         mu_sq = mu * mu
         return SsimTarget(2 * b, 2 * mu, mu_sq + _C1, mean_sq - mu_sq + _C2, window, sigma)
@@ -66,8 +75,28 @@ def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: floa
 
 
 def ssim_to(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
-    """ssim(img_a, img_b) with img_b's statistics from SsimTarget.of(img_b): the local
-    statistics that involve img_a are blurred together in one separable pass."""
+    """ssim(img_a, img_b) with img_b's statistics from SsimTarget.of(img_b). On the CPU
+    the native loss (csrc/cpu/ssim.cpp: one pass each way, no intermediate tensors),
+    elsewhere ssim_to_torch."""
+    if _native_fits(img_a, target):
+        return _NativeSsim.apply(img_a, target)
+    return ssim_to_torch(img_a, target)  # which also reports mismatched shapes
+
+
+def _native_fits(img_a: torch.Tensor, target: SsimTarget) -> bool:
+    """Whether the native loss can read these buffers: a float32 [H, W, C] image on the CPU
+    and float32 [1, C, H, W] contiguous statistics of the same size."""
+    if img_a.device.type != "cpu" or img_a.dtype != torch.float32 or img_a.dim() != 3:
+        return False
+    h, w, c = img_a.shape
+    stats = (target.twice_image, target.twice_mean, target.mean_squared_c1, target.variance_c2)
+    return all(t.device.type == "cpu" and t.dtype == torch.float32 and t.is_contiguous()
+               and t.shape == (1, c, h, w) for t in stats)  # fmt: skip
+
+
+def ssim_to_torch(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
+    """ssim_to in torch ops: the statistics that involve img_a are blurred together in one
+    separable pass."""
     a = img_a.permute(2, 0, 1)[None]
     c = a.shape[1]
     stats = torch.cat([a, a * a, a * target.twice_image], dim=1)
@@ -77,6 +106,42 @@ def ssim_to(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
     num = (twice_mu_ab + _C1) * (twice_mean_ab - twice_mu_ab + _C2)
     den = (mu_aa + target.mean_squared_c1) * (mean_aa - mu_aa + target.variance_c2)
     return (num / den).mean()
+
+
+class _NativeSsim(torch.autograd.Function):
+    """ssim_to on the CPU by the native module: the map's partial derivatives with respect
+    to the blurred statistics are kept from the forward, and the backward blurs them back."""
+
+    @staticmethod
+    def forward(ctx: Any, img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:  # type: ignore[override]
+        a = img_a.detach().contiguous()
+        h, w, c = a.shape
+        taps = _window_taps(target.window, target.sigma, torch.float32)
+        scratch = torch.empty(3 * c, h, w)
+        partials = torch.empty(3 * c, h, w)
+        stats = (target.twice_image, target.twice_mean, target.mean_squared_c1,
+                 target.variance_c2)  # fmt: skip
+        total = native().ssim_forward_cpu(
+            h, w, c, a.data_ptr(), *(t.data_ptr() for t in stats), taps.data_ptr(),
+            target.window // 2, scratch.data_ptr(), partials.data_ptr(),
+            torch.get_num_threads())  # fmt: skip
+        ctx.save_for_backward(a, partials, target.twice_image, taps)
+        ctx.radius = target.window // 2
+        return torch.tensor(total / (h * w * c), dtype=torch.float32)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # type: ignore[override]
+        a, partials, twice_b, taps = ctx.saved_tensors
+        h, w, c = a.shape
+        # Named, so that they live through the call; the native code reads the upstream
+        # gradient itself (no host read in the loop's own code).
+        out, scratch = torch.empty_like(a), torch.empty_like(partials)
+        upstream = grad.detach().to(torch.float32).contiguous()
+        native().ssim_backward_cpu(
+            h, w, c, a.data_ptr(), twice_b.data_ptr(), taps.data_ptr(), ctx.radius,
+            partials.data_ptr(), upstream.data_ptr(), scratch.data_ptr(), out.data_ptr(),
+            torch.get_num_threads())  # fmt: skip
+        return out, None
 
 
 LEFT_OUT = -100  # F.cross_entropy's default ignore_index: a pixel without a semantic loss

@@ -1,11 +1,13 @@
-"""The mapping loss's SSIM (zero-padded Gaussian window, separable) against a direct sum."""
+"""The mapping loss's SSIM (zero-padded Gaussian window, separable) against a direct sum,
+and the native CPU loss against the torch ops."""
 
 import math
 
 import numpy as np
+import pytest
 import torch
 
-from gs3lam.slam.losses import SsimTarget, ssim, ssim_to
+from gs3lam.slam.losses import SsimTarget, ssim, ssim_to, ssim_to_torch
 
 
 def direct_ssim(a: np.ndarray, b: np.ndarray, window: int = 11, sigma: float = 1.5) -> float:
@@ -74,3 +76,70 @@ def test_a_kept_target_gives_the_same_value_and_gradient():
         assert torch.equal(grad_kept, grad_direct)
     # A different window is a different target.
     assert float(ssim_to(a, SsimTarget.of(b)).detach()) != float(direct.detach())
+
+
+def native_and_torch(a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5):
+    """ssim_to's value and gradient by the native CPU loss (float32) and by the torch ops in
+    float64 (the reference)."""
+    target = SsimTarget.of(b.float(), window, sigma)
+    x = a.float().requires_grad_(True)
+    native = ssim_to(x, target)
+    (grad,) = torch.autograd.grad(native, x)
+    ref_x = a.double().requires_grad_(True)
+    ref = ssim_to_torch(ref_x, SsimTarget.of(b.double(), window, sigma))
+    (ref_grad,) = torch.autograd.grad(ref, ref_x)
+    return float(native.detach()), grad, float(ref.detach()), ref_grad
+
+
+@pytest.mark.parametrize(
+    "shape, window", [((48, 64, 3), 11), ((7, 5, 3), 11), ((1, 1, 3), 11), ((30, 41, 1), 7),
+                      ((16, 16, 4), 31), ((9, 33, 3), 1), ((20, 12, 3), 33)])  # fmt: skip
+def test_the_native_cpu_ssim_is_the_torch_one(shape, window):
+    gen = torch.Generator().manual_seed(sum(shape) + window)
+    a = torch.rand(shape, generator=gen, dtype=torch.float64)
+    b = (0.6 * a + 0.4 * torch.rand(shape, generator=gen, dtype=torch.float64)).clamp(0, 1)
+    value, grad, ref, ref_grad = native_and_torch(a, b, window, 1.5 if window > 1 else 0.5)
+    assert abs(value - ref) <= 2e-6 * max(1.0, abs(ref)), (value, ref)
+    scale = float(ref_grad.abs().max())
+    assert scale > 0 and float((grad.double() - ref_grad).abs().max()) <= 1e-4 * scale
+
+
+def test_the_native_ssim_is_the_same_on_any_number_of_threads():
+    gen = torch.Generator().manual_seed(3)
+    a, b = torch.rand(37, 53, 3, generator=gen), torch.rand(37, 53, 3, generator=gen)
+    target = SsimTarget.of(b)
+    threads = torch.get_num_threads()
+    results = []
+    try:
+        for n in (1, 3):
+            torch.set_num_threads(n)
+            x = a.clone().requires_grad_(True)
+            value = ssim_to(x, target)
+            results.append((float(value.detach()), torch.autograd.grad(value, x)[0]))
+    finally:
+        torch.set_num_threads(threads)
+    assert results[0][0] == results[1][0] and torch.equal(results[0][1], results[1][1])
+
+
+def test_the_native_ssim_takes_a_strided_render():
+    """A render's colour may be a view (e.g. a crop or a permuted buffer)."""
+    gen = torch.Generator().manual_seed(4)
+    full, b = torch.rand(20, 30, 3, generator=gen), torch.rand(20, 16, 3, generator=gen)
+    crop = full[:, 5:21]
+    assert not crop.is_contiguous()
+    target = SsimTarget.of(b)
+    assert float(ssim_to(crop, target)) == float(ssim_to(crop.contiguous(), target))
+    assert abs(float(ssim_to(crop, target)) - float(ssim_to_torch(crop, target))) < 1e-6
+
+
+def test_buffers_the_native_loss_cannot_read_go_to_the_torch_ops():
+    """A target of another size is torch's size error, not a read past the buffers; float64
+    statistics for a float32 render are promoted, as torch does."""
+    gen = torch.Generator().manual_seed(5)
+    a = torch.rand(20, 16, 3, generator=gen)
+    with pytest.raises(RuntimeError, match="size"):
+        ssim_to(a, SsimTarget.of(torch.rand(20, 15, 3, generator=gen)))
+    b = torch.rand(20, 16, 3, generator=gen, dtype=torch.float64)
+    mixed = ssim_to(a, SsimTarget.of(b))
+    assert mixed.dtype == torch.float64
+    assert abs(float(mixed) - float(ssim_to(a, SsimTarget.of(b.float())))) < 1e-6
