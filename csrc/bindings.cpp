@@ -168,16 +168,16 @@ PYBIND11_MODULE(_C, m) {
   const auto ssim_images = [](int height, int width, int channels, Ptr image, Ptr twice_reference,
                               Ptr twice_mean, Ptr mean_squared_c1, Ptr variance_c2, Ptr window,
                               int radius) {
-    return gs3lam::cpu::SsimImages{height,
-                                   width,
-                                   channels,
-                                   as<const float>(image),
-                                   as<const float>(twice_reference),
-                                   as<const float>(twice_mean),
-                                   as<const float>(mean_squared_c1),
-                                   as<const float>(variance_c2),
-                                   as<const float>(window),
-                                   radius};
+    return gs3lam::SsimImages{height,
+                              width,
+                              channels,
+                              as<const float>(image),
+                              as<const float>(twice_reference),
+                              as<const float>(twice_mean),
+                              as<const float>(mean_squared_c1),
+                              as<const float>(variance_c2),
+                              as<const float>(window),
+                              radius};
   };
   m.def(
       "ssim_forward_cpu",

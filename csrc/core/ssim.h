@@ -8,7 +8,6 @@
 namespace gs3lam {
 
 constexpr float kSsimC1 = 0.01f * 0.01f, kSsimC2 = 0.03f * 0.03f;  // stabilising constants
-constexpr int kSsimMaxRadius = 15;                                 // windows up to 31 taps
 
 // The reference's statistics, in the form the map needs them: 2 mu_b, mu_b^2 + C1 and
 // var_b + C2 (the factors 2 are exact, see gs3lam/slam/losses.py SsimTarget).
@@ -21,6 +20,21 @@ struct SsimPixel {
   float d_mean;          // d map / d mu_a
   float d_mean_square;   // d map / d blur(a^2)
   float d_mean_product;  // d map / d blur(2 a b)
+};
+
+// The buffers of the loss, contiguous and allocated by the caller: the image and its
+// gradient [H, W, C], the reference's planes [C, H, W], and 3 C planes of [H, W] for the
+// scratch and the partial derivatives (plane k * C + c: statistic k of channel c, in the
+// order of SsimPixel's derivatives).
+struct SsimImages {
+  int height, width, channels;
+  const float* image;            // a, [H, W, C]
+  const float* twice_reference;  // 2 b, [C, H, W]
+  const float* twice_mean;       // 2 mu_b
+  const float* mean_squared_c1;  // mu_b^2 + C1
+  const float* variance_c2;      // var_b + C2
+  const float* window;           // 2 radius + 1 taps, normalised
+  int radius;
 };
 
 // mu_a = blur(a), mean_square = blur(a^2), mean_product = blur(2 a b).
