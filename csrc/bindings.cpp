@@ -24,6 +24,7 @@ void bind_cuda(py::module_& m);  // cuda/bindings_cuda.cpp
 using gs3lam::bind::as;
 using gs3lam::bind::blend_inputs;
 using gs3lam::bind::Ptr;
+using gs3lam::bind::ssim_images;
 
 namespace {
 
@@ -165,25 +166,11 @@ PYBIND11_MODULE(_C, m) {
       nogil);
 
   // The SSIM loss of the SLAM mapping (gs3lam/slam/losses.py), not a rasterizer stage.
-  const auto ssim_images = [](int height, int width, int channels, Ptr image, Ptr twice_reference,
-                              Ptr twice_mean, Ptr mean_squared_c1, Ptr variance_c2, Ptr window,
-                              int radius) {
-    return gs3lam::SsimImages{height,
-                              width,
-                              channels,
-                              as<const float>(image),
-                              as<const float>(twice_reference),
-                              as<const float>(twice_mean),
-                              as<const float>(mean_squared_c1),
-                              as<const float>(variance_c2),
-                              as<const float>(window),
-                              radius};
-  };
   m.def(
       "ssim_forward_cpu",
-      [ssim_images](int height, int width, int channels, Ptr image, Ptr twice_reference,
-                    Ptr twice_mean, Ptr mean_squared_c1, Ptr variance_c2, Ptr window, int radius,
-                    Ptr scratch, Ptr partials, int num_threads) {
+      [](int height, int width, int channels, Ptr image, Ptr twice_reference, Ptr twice_mean,
+         Ptr mean_squared_c1, Ptr variance_c2, Ptr window, int radius, Ptr scratch, Ptr partials,
+         int num_threads) {
         return gs3lam::cpu::ssim_forward(
             ssim_images(height, width, channels, image, twice_reference, twice_mean,
                         mean_squared_c1, variance_c2, window, radius),
@@ -192,9 +179,8 @@ PYBIND11_MODULE(_C, m) {
       nogil);
   m.def(
       "ssim_backward_cpu",
-      [ssim_images](int height, int width, int channels, Ptr image, Ptr twice_reference, Ptr window,
-                    int radius, Ptr partials, Ptr upstream, Ptr scratch, Ptr grad_image,
-                    int num_threads) {
+      [](int height, int width, int channels, Ptr image, Ptr twice_reference, Ptr window,
+         int radius, Ptr partials, Ptr upstream, Ptr scratch, Ptr grad_image, int num_threads) {
         gs3lam::cpu::ssim_backward(
             ssim_images(height, width, channels, image, twice_reference, 0, 0, 0, window, radius),
             as<const float>(partials), as<const float>(upstream), as<float>(scratch),

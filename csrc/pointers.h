@@ -4,6 +4,7 @@
 
 #include <cstdint>
 
+#include "core/ssim.h"
 #include "core/stage_io.h"
 
 namespace gs3lam::bind {
@@ -24,6 +25,21 @@ inline BlendInputs blend_inputs(Ptr means2d, Ptr conics, Ptr depths, Ptr radii, 
           as<const float>(features),     n_features,
           as<const float>(background),   as<const int32_t>(sorted_ids),
           as<const int64_t>(tile_starts)};
+}
+
+inline SsimImages ssim_images(int height, int width, int channels, Ptr image, Ptr twice_reference,
+                              Ptr twice_mean, Ptr mean_squared_c1, Ptr variance_c2, Ptr window,
+                              int radius) {
+  return {height,
+          width,
+          channels,
+          as<const float>(image),
+          as<const float>(twice_reference),
+          as<const float>(twice_mean),
+          as<const float>(mean_squared_c1),
+          as<const float>(variance_c2),
+          as<const float>(window),
+          radius};
 }
 
 }  // namespace gs3lam::bind
