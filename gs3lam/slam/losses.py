@@ -170,6 +170,24 @@ def semantic_cross_entropy(logits: torch.Tensor, targets: torch.Tensor) -> torch
     return ce.reshape(targets.shape)
 
 
+def class_major_cross_entropy(
+    features: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, targets: torch.Tensor
+) -> torch.Tensor:
+    """semantic_cross_entropy of the logits features @ weight.T + bias (a linear decoder of
+    features [H, W, F] into K classes), made class-major, [K, H W]: the log-sum-exp then
+    runs along the pixels, where on the CPU torch's log_softmax over a last dimension of a
+    few classes is slow (decoder and loss, forward and backward: 2.35 -> 0.97 ms at 160x120,
+    12 classes, 2 cores)."""
+    f = features.shape[-1]
+    logits = torch.addmm(bias[:, None], weight, features.reshape(-1, f).T)  # [K, P]
+    flat = targets.reshape(1, -1)
+    kept = flat != LEFT_OUT
+    # Left-out pixels pick class 0 and are then zeroed: their labels are never read.
+    picked = logits.gather(0, torch.where(kept, flat, 0))
+    ce = torch.where(kept, torch.logsumexp(logits, 0, keepdim=True) - picked, 0.0)
+    return ce.reshape(targets.shape)
+
+
 def cross_entropy_scale(num_classes: int, normalize: bool) -> float:
     """1 / ln K when `normalize` (a uniform prediction then costs 1 per pixel whatever K
     is), else 1."""

@@ -26,7 +26,6 @@ from gs3lam.slam.losses import (
     SsimTarget,
     cross_entropy_scale,
     depth_adaptive_scale_regularization,
-    semantic_cross_entropy,
     semantic_targets,
     ssim_to,
 )
@@ -219,9 +218,8 @@ def mapping_loss(
     per_pixel = torch.add(s.weight_color * (1 - s.ssim_weight) * color_l1,
                           (r.depth - frame.depth).abs(), alpha=s.weight_depth)  # fmt: skip
     if semantics:
-        logits = decoder(r.features)
-        ce = semantic_cross_entropy(logits, constants.semantic_targets)  # 0 off the targets
-        weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
+        ce = decoder.cross_entropy(r.features, constants.semantic_targets)  # 0 off the targets
+        weight = s.weight_semantic * cross_entropy_scale(decoder.num_classes, s.normalize_ce)
         per_pixel = torch.add(per_pixel, ce, alpha=weight)
     loss = torch.where(frame.valid_depth, per_pixel, 0.0).sum() / frame.valid_count
     dssim = 1 - ssim_to(r.color, constants.ssim_target)

@@ -9,6 +9,7 @@ import torch
 
 import gs3lam
 from gs3lam.slam.field import SGField
+from gs3lam.slam.losses import class_major_cross_entropy, semantic_cross_entropy
 
 
 class SemanticDecoder(torch.nn.Module):
@@ -21,6 +22,17 @@ class SemanticDecoder(torch.nn.Module):
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         """[H, W, N_sem] -> [H, W, K] logits."""
         return self.conv(features)
+
+    @property
+    def num_classes(self) -> int:
+        return self.conv.out_features
+
+    def cross_entropy(self, features: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """semantic_cross_entropy(self(features), targets): the per-pixel cross-entropy
+        [H, W], 0 at LEFT_OUT pixels. On the CPU with class-major logits (faster there)."""
+        if features.device.type == "cpu":
+            return class_major_cross_entropy(features, self.conv.weight, self.conv.bias, targets)
+        return semantic_cross_entropy(self(features), targets)
 
 
 class RenderLoss(NamedTuple):

@@ -15,7 +15,7 @@ from gs3lam.slam.field import SGField
 from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
 from gs3lam.slam.graphs import GraphedLoop
-from gs3lam.slam.losses import cross_entropy_scale, semantic_cross_entropy, semantic_targets
+from gs3lam.slam.losses import cross_entropy_scale, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import RenderLoss, SemanticDecoder, render_field
 
@@ -114,11 +114,10 @@ def tracking_loss(
     if semantics:
         if labels is None:
             labels = semantic_targets(frame.labels, frame.valid_depth, ignore_index)
-        logits = decoder(r.features)
         # Added per pixel and summed with the rest: one reduction, one backward. Its pixels
         # off M_obs are left out by that sum's mask, so the targets need not be masked.
-        ce = semantic_cross_entropy(logits, labels)
-        weight = s.weight_semantic * cross_entropy_scale(logits.shape[-1], s.normalize_ce)
+        ce = decoder.cross_entropy(r.features, labels)
+        weight = s.weight_semantic * cross_entropy_scale(decoder.num_classes, s.normalize_ce)
         per_pixel = torch.add(per_pixel, ce, alpha=weight)
     # A failed render (status) is NaN, but M_obs is then empty and this sum 0, not NaN:
     # the caller must read the status (track_frame does).
