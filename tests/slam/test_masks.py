@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from gs3lam.slam.mapping import unobserved_mask
-from gs3lam.slam.tracking import observed_mask
+from gs3lam.slam.tracking import masked_median, observed_mask, sorted_masked_median
 
 D = 2.0  # measured depth of every valid pixel, metres
 
@@ -143,3 +143,26 @@ def test_unobserved_mask_empty_map_and_no_depth():
     assert torch.equal(unobserved_mask(empty, empty, depth, 0.1, 50.0), depth > 0)
     # A frame without valid depth: nothing, and no error.
     assert not unobserved_mask(empty, empty, torch.zeros(shape), 0.1, 50.0).any()
+
+
+# --- the median of M_obs's outlier test ------------------------------------------------------
+
+
+def test_the_cpu_median_is_the_sorted_one():
+    """masked_median on the CPU (nanmedian's selection) against the sort CUDA uses: odd and
+    even counts, ties, infinities and NaN (as +inf), one value, none."""
+    gen = torch.Generator().manual_seed(0)
+    values = torch.rand(40, 30, generator=gen)
+    values[0, :5] = float("inf")
+    values[1, :3] = float("nan")
+    values[2, :4] = 0.25  # ties
+    for share in (0.0, 0.001, 0.3, 0.5, 0.9, 1.0):
+        for offset in (0, 1):
+            mask = torch.rand(40, 30, generator=gen) < share
+            mask[3, 0] = bool(offset) or mask[3, 0]
+            got, want = masked_median(values, mask), sorted_masked_median(values, mask)
+            assert got.shape == () and torch.equal(got, want), (share, offset, got, want)
+    assert masked_median(values, torch.zeros_like(values, dtype=torch.bool)) == float("inf")
+    only_nan = torch.zeros_like(values, dtype=torch.bool)
+    only_nan[1, 0] = True
+    assert masked_median(values, only_nan) == float("inf")
