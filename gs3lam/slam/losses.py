@@ -117,8 +117,8 @@ class _NativeSsim(torch.autograd.Function):
         a = img_a.detach().contiguous()
         h, w, c = a.shape
         taps = _window_taps(target.window, target.sigma, torch.float32)
-        scratch = torch.empty(3 * c, h, w)
-        partials = torch.empty(3 * c, h, w)
+        scratch = torch.empty(3 * c, h, w, dtype=torch.float32)  # whatever torch's default
+        partials = torch.empty(3 * c, h, w, dtype=torch.float32)
         stats = (target.twice_image, target.twice_mean, target.mean_squared_c1,
                  target.variance_c2)  # fmt: skip
         total = native().ssim_forward_cpu(
