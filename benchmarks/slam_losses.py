@@ -1,8 +1,9 @@
 """The SLAM losses' own pieces, each in the two forms the package has, on one device:
 SSIM (ssim_to: the native loss where it can read the buffers, else the torch ops, against
 the torch ops), the decoder and cross-entropy (class-major logits against [H, W, K] ones)
-and M_obs's median (nanmedian's selection against the sort), forward and backward where
-they have one. Random images of the given size; times are medians of --iters calls.
+and M_obs's median (nanmedian's selection, which syncs on CUDA, against the sort), forward
+and backward where they have one. Random images of the given size; medians of --iters
+calls.
 
     python benchmarks/slam_losses.py --device cuda --res 1200x680 640x480
 """
@@ -26,7 +27,7 @@ def cases(h: int, w: int, classes: int, device: torch.device) -> dict:
         ssim_to_torch,
     )
     from gs3lam.slam.render import SemanticDecoder
-    from gs3lam.slam.tracking import sorted_masked_median
+    from gs3lam.slam.tracking import selected_masked_median, sorted_masked_median
 
     gen = torch.Generator().manual_seed(0)
     rand = lambda *shape: torch.rand(*shape, generator=gen).to(device)  # noqa: E731
@@ -54,7 +55,7 @@ def cases(h: int, w: int, classes: int, device: torch.device) -> dict:
             "[H, W, K]": backward(lambda: semantic_cross_entropy(decoder(features), labels).sum()),
         },
         "median": {
-            "nanmedian": lambda: torch.where(mask, errors, float("nan")).nanmedian(),
+            "selection": lambda: selected_masked_median(errors, mask),
             "sort": lambda: sorted_masked_median(errors, mask),
         },
     }

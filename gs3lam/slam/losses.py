@@ -88,6 +88,8 @@ def _native_fits(img_a: torch.Tensor, target: SsimTarget) -> bool:
     and float32 [1, C, H, W] contiguous statistics of the same size."""
     if img_a.device.type != "cpu" or img_a.dtype != torch.float32 or img_a.dim() != 3:
         return False
+    if target.window % 2 != 1:  # the native blur reads 2 (window // 2) + 1 taps
+        return False
     h, w, c = img_a.shape
     stats = (target.twice_image, target.twice_mean, target.mean_squared_c1, target.variance_c2)
     return all(t.device.type == "cpu" and t.dtype == torch.float32 and t.is_contiguous()
@@ -110,7 +112,8 @@ def ssim_to_torch(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
 
 class _NativeSsim(torch.autograd.Function):
     """ssim_to on the CPU by the native module: the map's partial derivatives with respect
-    to the blurred statistics are kept from the forward, and the backward blurs them back."""
+    to the blurred statistics are kept from the forward, and the backward blurs them back.
+    First derivatives only (the SLAM losses need no more; ssim_to_torch has them all)."""
 
     @staticmethod
     def forward(ctx: Any, img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:  # type: ignore[override]

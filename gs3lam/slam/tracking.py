@@ -82,17 +82,25 @@ def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     wait for the GPU (and could not be captured in a CUDA graph), so there a sort finds
     it; on the CPU nanmedian's selection, 3.6x faster than the sort at 160x120. An empty
     mask gives +inf, which leaves M_obs empty; a NaN value counts as +inf."""
-    if values.device.type != "cpu":
-        return sorted_masked_median(values, mask)
-    inf = float("inf")
-    kept = values.nan_to_num(nan=inf, posinf=inf, neginf=-inf)
+    if values.device.type == "cpu":
+        return selected_masked_median(values, mask)
+    return sorted_masked_median(values, mask)
+
+
+_INF = float("inf")
+
+
+def selected_masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """masked_median by nanmedian's selection, the values off the mask made NaN."""
+    kept = values.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
     median = torch.where(mask, kept, float("nan")).nanmedian()
-    return median.nan_to_num(nan=inf, posinf=inf, neginf=-inf)
+    return median.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
 
 
 def sorted_masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """masked_median by a sort of the values, those off the mask made +inf."""
-    ordered = torch.where(mask, values, float("inf")).reshape(-1).sort().values
+    """masked_median by a sort of the values, those off the mask (and NaNs) made +inf."""
+    kept = values.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
+    ordered = torch.where(mask, kept, _INF).reshape(-1).sort().values
     lower_middle = (mask.sum() - 1).clamp(min=0).div(2, rounding_mode="floor")
     return ordered.take(lower_middle)
 

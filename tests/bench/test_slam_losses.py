@@ -23,7 +23,7 @@ def test_every_piece_is_timed_in_both_forms(tmp_path):
     ce = "decoder + cross-entropy"
     assert {(r["piece"], r["form"]) for r in rows} == {
         ("ssim", "ssim_to"), ("ssim", "torch ops"), (ce, "class-major"), (ce, "[H, W, K]"),
-        ("median", "nanmedian"), ("median", "sort")}  # fmt: skip
+        ("median", "selection"), ("median", "sort")}  # fmt: skip
     assert len(rows) == 12 and {(r["width"], r["height"]) for r in rows} == {(24, 16), (40, 8)}
     assert all(r["ms"] > 0 for r in rows)
     assert "decoder + cross-entropy" in done.stdout

@@ -162,6 +162,11 @@ def test_the_cpu_median_is_the_sorted_one():
             mask[3, 0] = bool(offset) or mask[3, 0]
             got, want = masked_median(values, mask), sorted_masked_median(values, mask)
             assert got.shape == () and torch.equal(got, want), (share, offset, got, want)
+    # Mostly NaN: the median is one of them, +inf on both paths.
+    mostly_nan = torch.tensor([1.0, float("nan"), float("nan")])
+    everywhere = torch.ones(3, dtype=torch.bool)
+    assert masked_median(mostly_nan, everywhere) == float("inf")
+    assert sorted_masked_median(mostly_nan, everywhere) == float("inf")
     assert masked_median(values, torch.zeros_like(values, dtype=torch.bool)) == float("inf")
     only_nan = torch.zeros_like(values, dtype=torch.bool)
     only_nan[1, 0] = True

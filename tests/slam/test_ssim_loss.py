@@ -1,12 +1,14 @@
 """The mapping loss's SSIM (zero-padded Gaussian window, separable) against a direct sum,
 and the native CPU loss against the torch ops."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 import torch
 
+from gs3lam.slam import losses
 from gs3lam.slam.losses import SsimTarget, ssim, ssim_to, ssim_to_torch
 
 
@@ -84,6 +86,7 @@ def native_and_torch(a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: 
     target = SsimTarget.of(b.float(), window, sigma)
     x = a.float().requires_grad_(True)
     native = ssim_to(x, target)
+    assert type(native.grad_fn).__name__ == "_NativeSsimBackward"  # the native path ran
     (grad,) = torch.autograd.grad(native, x)
     ref_x = a.double().requires_grad_(True)
     ref = ssim_to_torch(ref_x, SsimTarget.of(b.double(), window, sigma))
@@ -109,6 +112,7 @@ def test_the_native_ssim_is_the_same_on_any_number_of_threads():
     a, b = torch.rand(37, 53, 3, generator=gen), torch.rand(37, 53, 3, generator=gen)
     target = SsimTarget.of(b)
     threads = torch.get_num_threads()
+    assert losses._native_fits(a, target)
     results = []
     try:
         for n in (1, 3):
@@ -128,6 +132,7 @@ def test_the_native_ssim_takes_a_strided_render():
     crop = full[:, 5:21]
     assert not crop.is_contiguous()
     target = SsimTarget.of(b)
+    assert losses._native_fits(crop, target)
     assert float(ssim_to(crop, target)) == float(ssim_to(crop.contiguous(), target))
     assert abs(float(ssim_to(crop, target)) - float(ssim_to_torch(crop, target))) < 1e-6
 
@@ -143,3 +148,11 @@ def test_buffers_the_native_loss_cannot_read_go_to_the_torch_ops():
     mixed = ssim_to(a, SsimTarget.of(b))
     assert mixed.dtype == torch.float64
     assert abs(float(mixed) - float(ssim_to(a, SsimTarget.of(b.float())))) < 1e-6
+
+
+def test_an_even_window_is_left_to_the_torch_ops():
+    """The native blur is centred: 2 (window // 2) + 1 taps, one past an even window."""
+    gen = torch.Generator().manual_seed(7)
+    a, b = torch.rand(12, 10, 3, generator=gen), torch.rand(12, 10, 3, generator=gen)
+    even = dataclasses.replace(SsimTarget.of(b), window=10)
+    assert not losses._native_fits(a, even)
