@@ -60,6 +60,10 @@ class SsimTarget:
     window: int
     sigma: float
 
+    def statistics(self) -> tuple[torch.Tensor, ...]:
+        """The four tensors, in the order the native loss takes them."""
+        return (self.twice_image, self.twice_mean, self.mean_squared_c1, self.variance_c2)
+
     @staticmethod
     def of(img: torch.Tensor, window: int = 11, sigma: float = 1.5) -> SsimTarget:
         """img: [H, W, C] in [0, 1]."""
@@ -91,9 +95,8 @@ def _native_fits(img_a: torch.Tensor, target: SsimTarget) -> bool:
     if target.window % 2 != 1:  # the native blur reads 2 (window // 2) + 1 taps
         return False
     h, w, c = img_a.shape
-    stats = (target.twice_image, target.twice_mean, target.mean_squared_c1, target.variance_c2)
     return all(t.device.type == "cpu" and t.dtype == torch.float32 and t.is_contiguous()
-               and t.shape == (1, c, h, w) for t in stats)  # fmt: skip
+               and t.shape == (1, c, h, w) for t in target.statistics())  # fmt: skip
 
 
 def ssim_to_torch(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
@@ -122,10 +125,8 @@ class _NativeSsim(torch.autograd.Function):
         taps = _window_taps(target.window, target.sigma, torch.float32)
         scratch = torch.empty(3 * c, h, w, dtype=torch.float32)  # whatever torch's default
         partials = torch.empty(3 * c, h, w, dtype=torch.float32)
-        stats = (target.twice_image, target.twice_mean, target.mean_squared_c1,
-                 target.variance_c2)  # fmt: skip
         total = native().ssim_forward_cpu(
-            h, w, c, a.data_ptr(), *(t.data_ptr() for t in stats), taps.data_ptr(),
+            h, w, c, a.data_ptr(), *(t.data_ptr() for t in target.statistics()), taps.data_ptr(),
             target.window // 2, scratch.data_ptr(), partials.data_ptr(),
             torch.get_num_threads())  # fmt: skip
         ctx.save_for_backward(a, partials, target.twice_image, taps)
