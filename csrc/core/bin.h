@@ -47,18 +47,23 @@ GS3LAM_HD float footprint_half_extent(float limit, float cov_axis, float radius)
   return min_of(h, radius);  // NaN (degenerate conic): the radius
 }
 
+// Both half extents (x, y) of that ellipse.
+GS3LAM_HD Vec2 footprint_half_extents(Sym2 conic, float limit, int radius) {
+  const float inv_det = 1.0f / (conic.a * conic.c - conic.b * conic.b);
+  const float r = static_cast<float>(radius);
+  return {footprint_half_extent(limit, conic.c * inv_det, r),
+          footprint_half_extent(limit, conic.a * inv_det, r)};
+}
+
 GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float opacity,
                               int radius) {
   Footprint f{mean2d, conic, footprint_limit(opacity), 0, -1, 0, -1, {0, 0, -1, -1}, 0, 0};
   if (radius <= 0 || !(f.limit >= 0.0f)) return f;
-  const float inv_det = 1.0f / (conic.a * conic.c - conic.b * conic.b);
-  const float r = static_cast<float>(radius);
-  const float hx = footprint_half_extent(f.limit, conic.c * inv_det, r);
-  const float hy = footprint_half_extent(f.limit, conic.a * inv_det, r);
-  f.px0 = max_of(ceilf(mean2d.x - hx), 0.0f);
-  f.px1 = min_of(floorf(mean2d.x + hx), static_cast<float>(cam.width - 1));
-  f.py0 = max_of(ceilf(mean2d.y - hy), 0.0f);
-  f.py1 = min_of(floorf(mean2d.y + hy), static_cast<float>(cam.height - 1));
+  const Vec2 h = footprint_half_extents(conic, f.limit, radius);
+  f.px0 = max_of(ceilf(mean2d.x - h.x), 0.0f);
+  f.px1 = min_of(floorf(mean2d.x + h.x), static_cast<float>(cam.width - 1));
+  f.py0 = max_of(ceilf(mean2d.y - h.y), 0.0f);
+  f.py1 = min_of(floorf(mean2d.y + h.y), static_cast<float>(cam.height - 1));
   if (!(f.px0 <= f.px1 && f.py0 <= f.py1)) return f;
   f.rect = {static_cast<int>(f.px0) / kTileSize, static_cast<int>(f.py0) / kTileSize,
             static_cast<int>(f.px1) / kTileSize, static_cast<int>(f.py1) / kTileSize};

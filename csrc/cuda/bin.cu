@@ -8,12 +8,14 @@
 #include "../core/bin.h"
 #include "check.cuh"
 #include "stages.h"
+#include "warp_layout.cuh"
 
 // Binning in two sorts, as on the CPU: the Gaussians by depth once (N keys of
 // 32 bits, before the host sync), then the tile entries, emitted in that
-// order, by tile id alone with a stable sort (16-bit keys for up to 65,535
-// tiles). Each tile's list is then front to back, equal depths in Gaussian
-// order, without sorting n_isect 64-bit keys.
+// order, by tile id alone with a stable sort (on the key's tile bits; its low
+// bits say which warps the entry reaches, warp_layout.cuh). Each tile's list is
+// then front to back, equal depths in Gaussian order, without sorting n_isect
+// 64-bit keys.
 
 namespace gs3lam::cuda {
 
@@ -50,10 +52,9 @@ __global__ void report_kernel(int64_t n, const int64_t* offsets, int64_t capacit
 // The Gaussian at depth rank j writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort; none at
 // or past capacity (a call whose count exceeds it fails, see report_kernel).
-template <typename Key>
 __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t* depth_order,
                                     const int64_t* offsets, int width, int height, int64_t capacity,
-                                    Key* keys, int32_t* ids) {
+                                    uint32_t* keys, int32_t* ids) {
   const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (j >= n) return;
   const int32_t i = depth_order[j];
@@ -64,9 +65,10 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
                                 in.opacities[i], in.radii[i]);
   // The projection counted the same tiles, so they end exactly at offsets[j].
   int64_t at = j == 0 ? 0 : offsets[j - 1];
-  for_each_tile(cam, f, [&](int tile) {
+  const int tiles_x = cam.tiles_x();
+  for_each_tile_xy(f, [&](int tx, int ty) {
     if (at < capacity) {
-      keys[at] = static_cast<Key>(tile);
+      keys[at] = static_cast<uint32_t>(ty * tiles_x + tx) << kReachBits | warps_reached(f, tx, ty);
       ids[at] = i;
     }
     ++at;
@@ -75,24 +77,22 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
 
 // The slots past the intersection count of a call given a capacity: tile id
 // n_tiles, which sorts after every tile and opens none.
-template <typename Key>
 __global__ void unused_entries_kernel(int64_t capacity, const int64_t* count, int64_t n_tiles,
-                                      Key* keys, int32_t* ids) {
+                                      uint32_t* keys, int32_t* ids) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= capacity || i < *count) return;
-  keys[i] = static_cast<Key>(n_tiles);
+  keys[i] = static_cast<uint32_t>(n_tiles) << kReachBits;
   ids[i] = 0;
 }
 
 // Entry i opens every tile between the previous entry's tile and its own (up
 // to tile n_tiles, the end, for the unused slots of a capacity).
-template <typename Key>
-__global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const Key* tiles,
+__global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const uint32_t* keys,
                                    int64_t* starts) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n_isect) return;
-  const int64_t tile = tiles[i];
-  const int64_t prev = i == 0 ? -1 : static_cast<int64_t>(tiles[i - 1]);
+  const int64_t tile = keys[i] >> kReachBits;
+  const int64_t prev = i == 0 ? -1 : static_cast<int64_t>(keys[i - 1] >> kReachBits);
   for (int64_t t = prev + 1; t <= tile; ++t) starts[t] = i;
   if (i == n_isect - 1)
     for (int64_t t = tile + 1; t <= n_tiles; ++t) starts[t] = n_isect;
@@ -137,18 +137,12 @@ int64_t tile_count(int width, int height) {
          ((height + kTileSize - 1) / kTileSize);
 }
 
-// Bits of the tile keys: ids 0 to n_tiles, the unused-slot id included.
+// The key bits the tile sort orders on: ids 0 to n_tiles, the unused-slot id
+// included, above the reach bits.
 int tile_bits(int width, int height) {
   int bits = 1;  // one at least: a sort over no bits is not a sort CUB promises
   while ((int64_t{1} << bits) <= tile_count(width, height)) ++bits;
   return bits;
-}
-
-// Calls fn(Key{}) with the narrowest key type that holds every tile id.
-template <typename Fn>
-auto with_tile_key(int width, int height, Fn&& fn) {
-  if (tile_count(width, height) <= 0xffff) return fn(uint16_t{});
-  return fn(uint32_t{});
 }
 
 // Tiles touched by the Gaussian at depth rank j.
@@ -198,20 +192,17 @@ PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touch
 }
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
-  return with_tile_key(width, height, [&](auto key) {
-    using Key = decltype(key);
-    size_t bytes = 0;
-    cub::DeviceRadixSort::SortPairs(
-        nullptr, bytes, static_cast<const Key*>(nullptr), static_cast<Key*>(nullptr),
-        static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n_isect, 0,
-        tile_bits(width, height));
-    return bytes;
-  });
+  size_t bytes = 0;
+  cub::DeviceRadixSort::SortPairs(
+      nullptr, bytes, static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr),
+      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n_isect, kReachBits,
+      kReachBits + tile_bits(width, height));
+  return bytes;
 }
 
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
                  const int64_t* offsets, int width, int height, int64_t n_isect,
-                 const int64_t* device_count, void* keys, void* keys_sorted, int32_t* ids,
+                 const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
                  int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* starts,
                  cudaStream_t stream) {
   const int64_t n_tiles = tile_count(width, height);
@@ -220,28 +211,22 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
     check_launch("tile ranges");
     return;
   }
-  with_tile_key(width, height, [&](auto key) {
-    using Key = decltype(key);
-    Key* k = static_cast<Key*>(keys);
-    Key* k_sorted = static_cast<Key*>(keys_sorted);
-    if (n > 0) {  // none with room for some (a capacity): every slot is unused
-      emit_entries_kernel<Key><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-          n, in, depth_order, offsets, width, height, n_isect, k, ids);
-      check_launch("tile entries");
-    }
-    if (device_count != nullptr) {
-      unused_entries_kernel<Key><<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
-          n_isect, device_count, n_tiles, k, ids);
-      check_launch("unused entries");
-    }
-    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, k, k_sorted, ids, ids_sorted, n_isect, 0,
-                                    tile_bits(width, height), stream);
-    check_launch("tile sort");
-    tile_starts_kernel<Key><<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
-        n_isect, n_tiles, k_sorted, starts);
-    check_launch("tile ranges");
-    return 0;
-  });
+  if (n > 0) {  // none with room for some (a capacity): every slot is unused
+    emit_entries_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+        n, in, depth_order, offsets, width, height, n_isect, keys, ids);
+    check_launch("tile entries");
+  }
+  if (device_count != nullptr) {
+    unused_entries_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
+        n_isect, device_count, n_tiles, keys, ids);
+    check_launch("unused entries");
+  }
+  cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, ids_sorted, n_isect,
+                                  kReachBits, kReachBits + tile_bits(width, height), stream);
+  check_launch("tile sort");
+  tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(n_isect, n_tiles,
+                                                                             keys_sorted, starts);
+  check_launch("tile ranges");
 }
 
 void order_tiles(int width, int height, const int64_t* tile_starts, int32_t* tile_order,

@@ -99,8 +99,8 @@ void bind_cuda(py::module_& m) {
                                      as<const float>(opacities), as<const float>(depths),
                                      as<const int32_t>(radii)};
         cu::bin_entries(n, fp, as<const int32_t>(depth_order), as<const int64_t>(offsets), width,
-                        height, n_isect, as<const int64_t>(device_count), as<void>(keys),
-                        as<void>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
+                        height, n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
+                        as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
                         as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
         cu::order_tiles(width, height, as<const int64_t>(tile_starts), as<int32_t>(tile_order), s);
       },
@@ -110,7 +110,7 @@ void bind_cuda(py::module_& m) {
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr status, Ptr out_color,
+         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order, Ptr status, Ptr out_color,
          Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
@@ -119,6 +119,7 @@ void bind_cuda(py::module_& m) {
         gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
+        in.entry_keys = as<const uint32_t>(entry_keys);
         in.tile_order = as<const int32_t>(tile_order);
         in.status = as<const int32_t>(status);
         cu::blend_forward(width, height, in, out, as_stream(stream));
@@ -129,10 +130,10 @@ void bind_cuda(py::module_& m) {
       "blend_backward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr tile_order, Ptr transmittance, Ptr n_contrib,
-         Ptr up_color, Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics,
-         Ptr d_depths, Ptr d_opacities, Ptr d_colors, Ptr d_features, Ptr d_background,
-         bool geometry_only) {
+         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order, Ptr transmittance,
+         Ptr n_contrib, Ptr up_color, Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d,
+         Ptr d_conics, Ptr d_depths, Ptr d_opacities, Ptr d_colors, Ptr d_features,
+         Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
         const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
                                         as<const float>(up_depth), as<const float>(up_alpha)};
@@ -143,6 +144,7 @@ void bind_cuda(py::module_& m) {
         gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
+        in.entry_keys = as<const uint32_t>(entry_keys);
         in.tile_order = as<const int32_t>(tile_order);
         cu::blend_backward(width, height, in, as<const float>(transmittance),
                            as<const int32_t>(n_contrib), up, out, as_stream(stream));

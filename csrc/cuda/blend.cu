@@ -37,6 +37,7 @@ __global__ void __launch_bounds__(kBlockPixels)
   }
   const int64_t start = in.tile_starts[pix.tile], end = in.tile_starts[pix.tile + 1];
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
+  const int warp = threadIdx.x / 32;
 
   float T = 1.0f;
   float acc[4 + NC];
@@ -49,32 +50,35 @@ __global__ void __launch_bounds__(kBlockPixels)
     // Also the barrier before the batch is overwritten.
     if (__syncthreads_count(done) == kBlockPixels) break;
     const int count = static_cast<int>(min(static_cast<int64_t>(kBatch), end - first));
-    if (threadIdx.x < count)
-      stage_gaussian<NC>(in, first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
+    stage_batch<NC>(in, first, count, f_offset, f_count, batch);
     __syncthreads();
     const int32_t base = static_cast<int32_t>(first - start);
-    for (int k = 0; k < count && !done; ++k) {
-      const float4 g = batch.geom[k];
-      const float2 g2 = batch.geom2[k];
-      const float alpha =
-          gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
-      if (alpha == 0.0f) continue;
-      const float next_T = T * (1.0f - alpha);
-      if (next_T < kTransmittanceMin) {
-        done = true;
-        break;
-      }
-      const float w = alpha * T;
+    // The entries that may reach this warp's pixels, 32 at a time, front to back.
+    for (int word = 0; 32 * word < count && !done; ++word) {
+      for (uint32_t todo = batch.reach[warp][word]; todo != 0u && !done; todo &= todo - 1u) {
+        const int k = 32 * word + __ffs(todo) - 1;
+        const float4 g = batch.geom[k];
+        const float2 g2 = batch.geom2[k];
+        const float alpha =
+            gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
+        if (alpha == 0.0f) continue;
+        const float next_T = T * (1.0f - alpha);
+        if (next_T < kTransmittanceMin) {
+          done = true;
+          break;
+        }
+        const float w = alpha * T;
 #pragma unroll
-      for (int q = 0; q < Batch<NC>::kVecs; ++q) {
-        const float4 v = batch.ch[k][q];
-        acc[4 * q] += w * v.x;
-        acc[4 * q + 1] += w * v.y;
-        acc[4 * q + 2] += w * v.z;
-        acc[4 * q + 3] += w * v.w;
+        for (int q = 0; q < Batch<NC>::kVecs; ++q) {
+          const float4 v = batch.ch[k][q];
+          acc[4 * q] += w * v.x;
+          acc[4 * q + 1] += w * v.y;
+          acc[4 * q + 2] += w * v.z;
+          acc[4 * q + 3] += w * v.w;
+        }
+        T = next_T;
+        last = base + k + 1;
       }
-      T = next_T;
-      last = base + k + 1;
     }
   }
   if (!pix.inside) return;

@@ -58,7 +58,7 @@ __global__ void __launch_bounds__(kBlockPixels)
   const int64_t start = in.tile_starts[pix.tile];
   const int64_t p = static_cast<int64_t>(pix.py) * width + pix.px;
   const float px = static_cast<float>(pix.px), py = static_cast<float>(pix.py);
-  const int lane = threadIdx.x % 32;
+  const int warp = threadIdx.x / 32, lane = threadIdx.x % 32;
   // A feature pass has no colour or depth.
   const bool want_color = base_pass && !kGeometryOnly;
 
@@ -111,67 +111,72 @@ __global__ void __launch_bounds__(kBlockPixels)
     const int64_t first = stop > kBatch ? stop - kBatch : 0;  // list indices [first, stop)
     const int count = static_cast<int>(stop - first);
     __syncthreads();  // every warp is done with the previous batch
-    if (threadIdx.x < count) {
-      stage_gaussian<NC>(in, start + first + threadIdx.x, threadIdx.x, f_offset, f_count, batch);
-    }
+    stage_batch<NC>(in, start + first, count, f_offset, f_count, batch);
     __syncthreads();
-    for (int k = count - 1; k >= 0; --k) {
-      const float4 geom = batch.geom[k];
-      const float2 geom2 = batch.geom2[k];
-      const Sym2 conic{geom.z, geom.w, geom2.x};
-      const float opacity = geom2.y;
-      const float dx = px - geom.x, dy = py - geom.y;
-      AlphaSample s{0.0f, 0.0f};
-      if (first + k < last) s = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
-      const bool contributes = s.alpha > 0.0f;
-      if (!__any_sync(0xffffffffu, contributes)) continue;
+    // The entries that may reach this warp's pixels, back to front (warp-uniform).
+    for (int word = (count - 1) / 32; word >= 0; --word) {
+      for (uint32_t todo = batch.reach[warp][word]; todo != 0u;) {
+        const int bit = 31 - __clz(todo);
+        todo &= ~(1u << bit);
+        const int k = 32 * word + bit;
+        const float4 geom = batch.geom[k];
+        const float2 geom2 = batch.geom2[k];
+        const Sym2 conic{geom.z, geom.w, geom2.x};
+        const float opacity = geom2.y;
+        const float dx = px - geom.x, dy = py - geom.y;
+        AlphaSample s{0.0f, 0.0f};
+        if (first + k < last) s = gaussian_alpha(opacity, gaussian_power(conic, dx, dy));
+        const bool contributes = s.alpha > 0.0f;
+        if (!__any_sync(0xffffffffu, contributes)) continue;
 
-      float v[kPadded];
+        float v[kPadded];
 #pragma unroll
-      for (int c = 0; c < kPadded; ++c) v[c] = 0.0f;
-      if (contributes) {
-        const float one_minus = 1.0f - s.alpha;
-        // one_minus lies in [0.01, 1): the hardware reciprocal (2 ulp) is enough.
-        const float inv_one_minus = __fdividef(1.0f, one_minus);
-        T *= inv_one_minus;
-        const float w = s.alpha * T;
-        float vals_dot_g = 0.0f;
+        for (int c = 0; c < kPadded; ++c) v[c] = 0.0f;
+        if (contributes) {
+          const float one_minus = 1.0f - s.alpha;
+          // one_minus lies in [0.01, 1): the hardware reciprocal (2 ulp) is enough.
+          const float inv_one_minus = __fdividef(1.0f, one_minus);
+          T *= inv_one_minus;
+          const float w = s.alpha * T;
+          float vals_dot_g = 0.0f;
 #pragma unroll
-        for (int q = 0; q < kCh / 4; ++q) {
-          const float4 v = batch.ch[k][q];
-          vals_dot_g += v.x * g[4 * q];
-          vals_dot_g += v.y * g[4 * q + 1];
-          vals_dot_g += v.z * g[4 * q + 2];
-          vals_dot_g += v.w * g[4 * q + 3];
+          for (int q = 0; q < kCh / 4; ++q) {
+            const float4 v = batch.ch[k][q];
+            vals_dot_g += v.x * g[4 * q];
+            vals_dot_g += v.y * g[4 * q + 1];
+            vals_dot_g += v.z * g[4 * q + 2];
+            vals_dot_g += v.w * g[4 * q + 3];
+          }
+          const float d_alpha =
+              (vals_dot_g - behind) * T + alpha_minus_bg * T_final * inv_one_minus;
+          behind = s.alpha * vals_dot_g + one_minus * behind;
+          const AlphaGradient ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
+          v[kGradMean] = ag.mean2d.x;
+          v[kGradMean + 1] = ag.mean2d.y;
+          v[kGradConic] = ag.conic.a;
+          v[kGradConic + 1] = ag.conic.b;
+          v[kGradConic + 2] = ag.conic.c;
+          v[kGradDepth] = w * g[3];
+          if (!kGeometryOnly) {
+            v[kGradOpacity] = ag.opacity;
+#pragma unroll
+            for (int c = 0; c < 3; ++c) v[kGradColor + c] = w * g[c];
+#pragma unroll
+            for (int c = 0; c < NC; ++c) v[kGradFeature + c] = w * g[4 + c];
+          }
         }
-        const float d_alpha = (vals_dot_g - behind) * T + alpha_minus_bg * T_final * inv_one_minus;
-        behind = s.alpha * vals_dot_g + one_minus * behind;
-        const AlphaGradient ag = alpha_backward(opacity, s.gauss, conic, dx, dy, d_alpha);
-        v[kGradMean] = ag.mean2d.x;
-        v[kGradMean + 1] = ag.mean2d.y;
-        v[kGradConic] = ag.conic.a;
-        v[kGradConic + 1] = ag.conic.b;
-        v[kGradConic + 2] = ag.conic.c;
-        v[kGradDepth] = w * g[3];
-        if (!kGeometryOnly) {
-          v[kGradOpacity] = ag.opacity;
 #pragma unroll
-          for (int c = 0; c < 3; ++c) v[kGradColor + c] = w * g[c];
+        for (int part = 0; part < kPadded / kChunk; ++part) {
+          float chunk[kChunk];
 #pragma unroll
-          for (int c = 0; c < NC; ++c) v[kGradFeature + c] = w * g[4 + c];
-        }
-      }
-#pragma unroll
-      for (int part = 0; part < kPadded / kChunk; ++part) {
-        float chunk[kChunk];
-#pragma unroll
-        for (int j = 0; j < kChunk; ++j) chunk[j] = v[part * kChunk + j];
-        const float sum = warp_reduce_scatter<kChunk>(chunk, lane);
-        const GradientTarget& t = targets[part];
-        if (t.base != nullptr && sum != 0.0f) {
-          float* target = t.base + t.stride * batch.id[k];
-          __builtin_assume(__isGlobal(target));  // else a generic atomic, with address checks
-          atomicAdd(target, sum);
+          for (int j = 0; j < kChunk; ++j) chunk[j] = v[part * kChunk + j];
+          const float sum = warp_reduce_scatter<kChunk>(chunk, lane);
+          const GradientTarget& t = targets[part];
+          if (t.base != nullptr && sum != 0.0f) {
+            float* target = t.base + t.stride * batch.id[k];
+            __builtin_assume(__isGlobal(target));  // else a generic atomic, with address checks
+            atomicAdd(target, sum);
+          }
         }
       }
     }

@@ -7,10 +7,9 @@
 
 #include "../core/common.h"
 #include "stages.h"
+#include "warp_layout.cuh"
 
 namespace gs3lam::cuda {
-
-constexpr int kBlockPixels = kTileSize * kTileSize;  // one thread per pixel of a 16 x 16 tile
 
 // Feature channels are accumulated in registers, so kernels are compiled for
 // a few channel counts NC; C <= NC runs with the smallest such NC, and larger
@@ -35,6 +34,9 @@ struct Batch {
   float2 geom2[kSize];      // conic c, opacity
   float4 ch[kSize][kVecs];  // channel c of entry k: component c % 4 of ch[k][c / 4]
   int32_t id[kSize];
+  // Bit j of reach[w][s]: entry 32 s + j may reach a pixel of warp w (warps_reached);
+  // each warp walks only its set bits.
+  uint32_t reach[kWarps][kSize / 32];
 };
 
 struct PixelOfTile {
@@ -43,19 +45,10 @@ struct PixelOfTile {
   bool inside;
 };
 
-// Each warp takes an 8 x 4 block of the tile's pixels rather than two rows of 16: a
-// small Gaussian's footprint then meets fewer warps, and a warp that it misses skips it
-// as a whole.
-constexpr int kWarpWidth = 8, kWarpHeight = 4;
-static_assert(kWarpWidth * kWarpHeight == 32 && kTileSize % kWarpWidth == 0 &&
-                  kTileSize % kWarpHeight == 0,
-              "a tile is made of whole warp blocks");
-
 // Block b renders tile tile_order[b] (row-major when null).
 __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
                                                       const int32_t* tile_order) {
   const int tiles_x = (width + kTileSize - 1) / kTileSize;
-  constexpr int kWarpsAcross = kTileSize / kWarpWidth;
   const int warp = threadIdx.x / 32, lane = threadIdx.x % 32;
   PixelOfTile p;
   p.tile = tile_order != nullptr ? tile_order[blockIdx.x] : blockIdx.x;
@@ -69,9 +62,10 @@ __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
 
 // Thread t stages entry `first + t` of the tile list (t < count); features
 // [f_offset, f_offset + f_count) of the current pass, zero-padded to NC.
+// Returns the warps the entry reaches (its key's low bits, see warps_reached).
 template <int NC, int Size>
-__device__ __forceinline__ void stage_gaussian(const BlendInputs& in, int64_t entry, int t,
-                                               int f_offset, int f_count, Batch<NC, Size>& b) {
+__device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_t entry, int t,
+                                                   int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
   b.id[t] = g;
   b.geom[t] =
@@ -86,6 +80,22 @@ __device__ __forceinline__ void stage_gaussian(const BlendInputs& in, int64_t en
     const int c = 4 * (q - 1);
     b.ch[t][q] = make_float4(c < f_count ? f[c] : 0.0f, c + 1 < f_count ? f[c + 1] : 0.0f,
                              c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
+  }
+  return in.entry_keys[entry] & kReachMask;
+}
+
+// Stages entries [first, first + count) of the tile list (count <= Size) and their reach
+// bits; every thread of the block calls it. The caller syncs before reading the batch.
+template <int NC, int Size>
+__device__ __forceinline__ void stage_batch(const BlendInputs& in, int64_t first, int count,
+                                            int f_offset, int f_count, Batch<NC, Size>& b) {
+  const int t = threadIdx.x, stager = t / 32, lane = t % 32;
+  const uint32_t bits = t < count ? stage_gaussian<NC>(in, first + t, t, f_offset, f_count, b) : 0u;
+  if (stager >= Size / 32) return;  // warp-uniform: this warp stages nothing
+#pragma unroll
+  for (int w = 0; w < kWarps; ++w) {
+    const uint32_t of_w = __ballot_sync(0xffffffffu, (bits >> w) & 1u);
+    if (lane == w) b.reach[w][stager] = of_w;
   }
 }
 

@@ -62,16 +62,17 @@ struct FootprintInputs {
 };
 
 // After it: every (tile, Gaussian) entry emitted in depth order, stably
-// sorted by tile into ids_sorted [n_isect], and tile_starts [n_tiles + 1].
-// keys, keys_sorted: n_isect tile ids each, 2 bytes per entry for up to 65,535
-// tiles, else 4. temp: scratch of tile_sort_temp_bytes() bytes.
+// sorted by tile into ids_sorted [n_isect] and keys_sorted [n_isect] (tile id
+// << kReachBits | the warps the entry reaches, warp_layout.cuh: the blend's
+// BlendInputs::entry_keys), and tile_starts [n_tiles + 1]. keys: [n_isect]
+// scratch. temp: scratch of tile_sort_temp_bytes() bytes.
 // device_count: null when n_isect is the intersection count; else n_isect is a
 // capacity and *device_count (offsets[n]) the count, on the device: the
 // entries past it are unused, those past the capacity dropped.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
                  const int64_t* offsets, int width, int height, int64_t n_isect,
-                 const int64_t* device_count, void* keys, void* keys_sorted, int32_t* ids,
+                 const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
                  int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* tile_starts,
                  cudaStream_t stream);
 

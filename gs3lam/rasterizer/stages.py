@@ -56,6 +56,9 @@ class TileBins:
     # CUDA only: [n_tiles] int32, the tiles longest list first, the order the blend
     # kernels take them in (so that they do not end on a long tile started last).
     tile_order: torch.Tensor | None = None
+    # CUDA only: [n_isect] int32 (uint32 bits), each entry's sort key: its tile and which
+    # warps of the tile it can reach (csrc/cuda/warp_layout.cuh), read by the blend.
+    entry_keys: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -228,8 +231,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
         n_isect, intersections, status = capacity, offsets[n], proj.input_status.view(())
         device_count = intersections.data_ptr()
     sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
-    # Tile keys: int32 storage, of which the native side uses 2 bytes an entry when
-    # the ids fit (up to 65,535 tiles).
+    # Tile keys (uint32 bits): tile id and the warps the entry reaches.
     keys = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
     ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
     if sort_temp_bytes > temp.numel():
@@ -244,7 +246,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
         _ptr(starts), _ptr(order),
     )  # fmt: skip
     return TileBins(sorted_ids=ids[1], tile_starts=starts, intersections=intersections,
-                    status=status, tile_order=order)  # fmt: skip
+                    status=status, tile_order=order, entry_keys=keys[1])  # fmt: skip
 
 
 def blend(
@@ -265,7 +267,7 @@ def blend(
     size = (w, h) if colors.is_cuda else (w, h, n)
     if colors.is_cuda:  # the status of a call given a capacity: NaN outputs unless zero
         status_ptr = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
-        records = (_ptr(bins.tile_order), status_ptr)
+        records = (_ptr(bins.entry_keys), _ptr(bins.tile_order), status_ptr)
     else:
         records = (_ptr(packed), bins.packed is not None)
     out = Blended(
@@ -346,7 +348,7 @@ def blend_backward(
     appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
     out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
-    records = (_ptr(bins.tile_order),) if colors.is_cuda else (_ptr(packed),)
+    records = (_ptr(bins.entry_keys), _ptr(bins.tile_order)) if colors.is_cuda else (_ptr(packed),)
     _launch(
         "blend_backward", colors,
         *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),

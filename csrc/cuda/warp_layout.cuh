@@ -1,0 +1,47 @@
+// How the blending kernels lay their warps on a tile, and which warps a tile
+// entry can reach: binning tags each entry with them, so that a warp skips an
+// entry that cannot touch its pixels without computing alpha for it.
+#pragma once
+
+#include <cstdint>
+
+#include "../core/bin.h"
+#include "../core/common.h"
+
+namespace gs3lam::cuda {
+
+constexpr int kBlockPixels = kTileSize * kTileSize;  // one thread per pixel of a 16 x 16 tile
+constexpr int kWarps = kBlockPixels / 32;
+
+// Each warp takes an 8 x 4 block of the tile's pixels rather than two rows of 16: a
+// small Gaussian's footprint then meets fewer warps.
+constexpr int kWarpWidth = 8, kWarpHeight = 4;
+constexpr int kWarpsAcross = kTileSize / kWarpWidth;
+static_assert(kWarpWidth * kWarpHeight == 32 && kTileSize % kWarpWidth == 0 &&
+                  kTileSize % kWarpHeight == 0,
+              "a tile is made of whole warp blocks");
+
+// A tile entry's sort key: tile id << kReachBits | the warps it reaches. The tile
+// sort orders on the id bits alone, so the low bits travel with the entry.
+constexpr int kReachBits = kWarps;
+constexpr uint32_t kReachMask = (1u << kReachBits) - 1u;
+static_assert(kReachBits <= 8, "the reach bits and a tile id share 32 bits");
+
+// Bit w set: the footprint's pixel box (core/bin.h, clamped to the image) meets the
+// 8 x 4 pixels of warp w in tile (tx, ty). Outside that box every pixel finds alpha
+// below 1/255 or beyond the 3-sigma cut, so a warp whose bit is clear skips the
+// entry, and no pixel's value changes.
+__device__ __forceinline__ uint32_t warps_reached(const Footprint& f, int tx, int ty) {
+  uint32_t bits = 0u;
+#pragma unroll
+  for (int w = 0; w < kWarps; ++w) {
+    const float x0 = static_cast<float>(tx * kTileSize + (w % kWarpsAcross) * kWarpWidth);
+    const float y0 = static_cast<float>(ty * kTileSize + (w / kWarpsAcross) * kWarpHeight);
+    const bool meets = (f.px0 <= x0 + (kWarpWidth - 1)) & (f.px1 >= x0) &
+                       (f.py0 <= y0 + (kWarpHeight - 1)) & (f.py1 >= y0);
+    bits |= static_cast<uint32_t>(meets) << w;
+  }
+  return bits;
+}
+
+}  // namespace gs3lam::cuda
