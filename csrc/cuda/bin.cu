@@ -49,6 +49,12 @@ __global__ void report_kernel(int64_t n, const int64_t* offsets, int64_t capacit
   report[1] = *status;
 }
 
+// The key of a slot that holds no entry: tile id n_tiles, which sorts after
+// every tile and opens none.
+__device__ uint32_t unused_key(int64_t n_tiles) {
+  return static_cast<uint32_t>(n_tiles) << kReachBits;
+}
+
 // The Gaussian at depth rank j writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort; none at
 // or past capacity (a call whose count exceeds it fails, see report_kernel).
@@ -63,25 +69,32 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
   const Sym2 conic{in.conics[3 * i], in.conics[3 * i + 1], in.conics[3 * i + 2]};
   const Footprint f = footprint(cam, Vec2{in.means2d[2 * i], in.means2d[2 * i + 1]}, conic,
                                 in.opacities[i], in.radii[i]);
-  // The projection counted the same tiles, so they end exactly at offsets[j].
+  const int64_t end = min(offsets[j], capacity);
   int64_t at = j == 0 ? 0 : offsets[j - 1];
   const int tiles_x = cam.tiles_x();
   for_each_tile_xy(f, [&](int tx, int ty) {
-    if (at < capacity) {
+    if (at < end) {
       keys[at] = static_cast<uint32_t>(ty * tiles_x + tx) << kReachBits | warps_reached(f, tx, ty);
       ids[at] = i;
     }
     ++at;
   });
+  // The projection counted the same tiles with the same code, so this fills
+  // [offsets[j - 1], offsets[j]) exactly; but its kernel may compile a float
+  // test of the footprint a hair differently (contractions into FMAs), and a
+  // slot left unwritten would send the tile ranges and the blend into garbage.
+  for (; at < end; ++at) {
+    keys[at] = unused_key(static_cast<int64_t>(tiles_x) * cam.tiles_y());
+    ids[at] = 0;
+  }
 }
 
-// The slots past the intersection count of a call given a capacity: tile id
-// n_tiles, which sorts after every tile and opens none.
+// The slots past the intersection count of a call given a capacity.
 __global__ void unused_entries_kernel(int64_t capacity, const int64_t* count, int64_t n_tiles,
                                       uint32_t* keys, int32_t* ids) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= capacity || i < *count) return;
-  keys[i] = static_cast<uint32_t>(n_tiles) << kReachBits;
+  keys[i] = unused_key(n_tiles);
   ids[i] = 0;
 }
 
