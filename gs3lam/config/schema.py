@@ -720,7 +720,8 @@ class RunConfig(_Section):
     cuda_graphs: bool = _field(
         False,
         "Replay each frame's tracking iterations, after two eager ones, as one CUDA graph "
-        "(one launch per iteration instead of a few hundred). Needs sync-free renders; "
+        "(one launch per iteration instead of a few hundred), and mapping's between two "
+        "prunings, each view copied into fixed buffers first. Needs sync-free renders; "
         "a capture that fails falls back to eager with a warning. Off: on an H100 it did not "
         "pay on Replica, whose iterations are bound by the GPU (README).",
     )

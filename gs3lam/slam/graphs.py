@@ -4,7 +4,8 @@ kernels per iteration, and on a GPU their host cost, not the GPU, sets the pace.
 The body must keep its state in tensors it updates in place (a replay re-runs the very
 kernels of the capture, on the same memory), make no host read, and have shapes that do
 not change between calls: a tracking iteration on a frozen map, rendered with an
-intersection capacity (budget.py), is such a body.
+intersection capacity (budget.py), is such a body; so is a mapping iteration between two
+prunings, whose view is copied into fixed buffers before each call.
 """
 
 from __future__ import annotations
@@ -80,3 +81,10 @@ class GraphedLoop(Generic[T]):
         self.graph = graph
         graph.replay()  # a capture runs nothing: this is the call's iteration
         return None
+
+
+def capturable(optimizer: torch.optim.Optimizer) -> None:
+    """Lets the optimizer's step be captured (torch refuses otherwise; for a fused Adam,
+    whose step counts are already on the device, the flag changes nothing else)."""
+    for group in optimizer.param_groups:
+        group["capturable"] = True

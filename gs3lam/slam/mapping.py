@@ -4,6 +4,7 @@ mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -21,6 +22,7 @@ from gs3lam.slam.field import (
 )
 from gs3lam.slam.finite import all_finite, fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
+from gs3lam.slam.graphs import GraphedLoop, capturable
 from gs3lam.slam.keyframes import Keyframe, covisible_keyframes, lckm_choice, rskm_choice
 from gs3lam.slam.losses import (
     SsimTarget,
@@ -68,6 +70,9 @@ class MappingSettings:
     prune_big_scale: float  # x scene radius
     prune_small_scale: float  # x scene radius
     normalize_ce: bool = True  # divide the cross-entropy by ln K
+    # Replay the iterations between two prunings, once every view has a capacity, as one
+    # CUDA graph (graphs.py); needs sync-free renders (an IntersectionBudget), else ignored.
+    cuda_graph: bool = False
 
 
 @dataclass(frozen=True)
@@ -190,6 +195,48 @@ def frame_constants(
     return FrameConstants(viewmat, SsimTarget.of(frame.rgb, s.ssim_window, s.ssim_sigma), targets)
 
 
+class StaticView:
+    """A view's tensors in buffers of their own, for iterations replayed as a CUDA graph:
+    a replay reads the very memory of its capture, so the view an iteration draws is
+    copied in before it (load)."""
+
+    def __init__(self, frame: FrameTensors, constants: FrameConstants):
+        clone = {k: getattr(frame, k).clone() for k in ("rgb", "depth", "K")}
+        self.frame = dataclasses.replace(frame, index=-1, gt_c2w=None, **clone)
+        # FrameTensors computes these once, as functools.cached_property values, which
+        # live in the instance's __dict__: here they are buffers that load() overwrites.
+        vars(self.frame).update(valid_depth=frame.valid_depth.clone(),
+                                valid_count=frame.valid_count.clone())  # fmt: skip
+        t = constants.ssim_target
+        ssim = dataclasses.replace(t, **{k: getattr(t, k).clone() for k in _SSIM_TENSORS})
+        targets = constants.semantic_targets
+        self.constants = FrameConstants(constants.viewmat.clone(), ssim,
+                                        None if targets is None else targets.clone())  # fmt: skip
+        self.loaded: int | None = None  # the choice whose tensors the buffers hold
+
+    def holds(self, frame: FrameTensors, constants: FrameConstants) -> bool:
+        """Whether a view fits the buffers (same image size, labels or not)."""
+        return [t.shape for t in _view_tensors(frame, constants)] == [
+            t.shape for t in _view_tensors(self.frame, self.constants)]  # fmt: skip
+
+    def load(self, choice: int, frame: FrameTensors, constants: FrameConstants) -> None:
+        if choice != self.loaded:
+            torch._foreach_copy_(_view_tensors(self.frame, self.constants),
+                                 _view_tensors(frame, constants))  # fmt: skip
+            self.loaded = choice
+
+
+_SSIM_TENSORS = ("twice_image", "twice_mean", "mean_squared_c1", "variance_c2")
+
+
+def _view_tensors(frame: FrameTensors, constants: FrameConstants) -> list[torch.Tensor]:
+    """What mapping_loss reads of a view, given its constants."""
+    t = constants.ssim_target
+    extra = [] if constants.semantic_targets is None else [constants.semantic_targets]
+    return [frame.rgb, frame.depth, frame.K, frame.valid_depth, frame.valid_count,
+            constants.viewmat, *(getattr(t, k) for k in _SSIM_TENSORS), *extra]  # fmt: skip
+
+
 def mapping_loss(
     field: SGField,
     decoder: SemanticDecoder | None,
@@ -266,12 +313,39 @@ def map_frame(
     skipped = torch.zeros((), dtype=torch.int64, device=field.device)
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
+
+    def step(frame: FrameTensors, c2w, constants: FrameConstants, capacity: int | None):
+        loss, count, _ = mapping_loss(field, decoder, frame, c2w, s, ignore_index, constants,
+                                      capacity)  # fmt: skip
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        value = loss.detach()  # kept on the device: reading it would make every step wait
+        skipped.add_(fused_step_if_finite(optimizer, value))  # int64 += bool
+        return value, count
+
+    # Graphed steps render every view with one capacity, the largest of the views', and
+    # read and write only fixed tensors: the view in `static`, the loss and the count.
+    graphed = s.cuda_graph and budget is not None and budget.enabled
+    drawn = window if s.keyframe_strategy == "lckm" else range(len(keyframes))
+    graph_views = [current, *(keyframes[i].frame for i in drawn)] if graphed else []
+    shared_capacity: int | None = None
+    static: StaticView | None = None
+    loop: GraphedLoop | None = None  # made anew after each pruning (new parameter tensors)
+    graphed_loss = torch.zeros((), device=field.device)
+    graphed_count = torch.zeros((), dtype=torch.int64, device=field.device)
+
+    def graphed_step() -> None:
+        value, count = step(static.frame, current_c2w, static.constants, shared_capacity)
+        graphed_loss.copy_(value)
+        graphed_count.copy_(count)
+
     start = time.perf_counter()
     for it in range(iterations):
         if on_iteration is not None:
             on_iteration()
         if it in s.prune_at:
             pruned += prune(field, optimizer, s, scene_radius)
+            loop = None
         if s.keyframe_strategy == "rskm":
             choice = rskm_choice(it, s.t_opt, len(keyframes), generator)
         else:
@@ -283,9 +357,23 @@ def map_frame(
         view = frame.index
         if budget is not None and view not in capacities:
             capacities[view] = None if choice < 0 else budget.capacity(view)
+        if graphed and shared_capacity is None:
+            shared_capacity = _shared_capacity(graph_views, capacities, budget)
+            if shared_capacity is not None:  # the current frame has been rendered: its size
+                static = StaticView(current, prepared[-1])
+                for v in graph_views:  # for budget.settle; views rendered already keep theirs
+                    if v.index not in peaks:
+                        capacities[v.index] = shared_capacity
         capacity = capacities.get(view)
-        loss, count, _ = mapping_loss(field, decoder, frame, c2w, s, ignore_index,
-                                      prepared[choice], capacity)  # fmt: skip
+        if shared_capacity is not None and static.holds(frame, prepared[choice]):
+            if loop is None:
+                loop = GraphedLoop(graphed_step, field.device, True,
+                                   on_capture=lambda: capturable(optimizer))  # fmt: skip
+            static.load(choice, frame, prepared[choice])
+            loop()
+            value, count = graphed_loss, graphed_count
+        else:
+            value, count = step(frame, c2w, prepared[choice], capacity)
         if budget is not None:
             if capacity is None:  # counted on the host: the next renders get room
                 budget.observe(view, count, latest=choice < 0)
@@ -294,12 +382,8 @@ def map_frame(
                 if view not in peaks:
                     peaks[view] = torch.zeros((), dtype=torch.int64, device=field.device)
                 peaks[view].clamp_(min=count)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        # Kept on the device: reading them here would make every iteration wait.
-        last = loss.detach()
-        first = last if it == 0 else first
-        skipped += fused_step_if_finite(optimizer, last)  # int64 += bool
+        last = value
+        first = value.clone() if it == 0 else first
     if on_iteration is not None:
         on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
@@ -320,6 +404,15 @@ def map_frame(
     elapsed = time.perf_counter() - start
     return MappingResult(first, last, pruned, elapsed / max(1, iterations), int(skipped_steps),
                          rolled_back)  # fmt: skip
+
+
+def _shared_capacity(views: list[FrameTensors], capacities: dict[int, int | None],
+                     budget: IntersectionBudget) -> int | None:  # fmt: skip
+    """The capacity of graphed steps: the largest of the views' (views[0] the current
+    frame, whose capacity comes from its first render of the call, as its view changed
+    with the expansion; a keyframe's from the budget), or None while one has none."""
+    caps = [capacities.get(views[0].index), *(budget.capacity(v.index) for v in views[1:])]
+    return None if any(c is None for c in caps) else max(caps)
 
 
 def _map_finite(field: SGField, decoder: SemanticDecoder | None) -> bool:

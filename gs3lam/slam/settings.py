@@ -72,6 +72,7 @@ def mapping_settings(cfg: Config) -> MappingSettings:
         prune_big_scale=m.prune_max_scale_ratio,
         prune_small_scale=m.prune_min_scale_ratio,
         normalize_ce=cfg.semantics.normalize_ce,
+        cuda_graph=cfg.run.cuda_graphs,
     )
 
 

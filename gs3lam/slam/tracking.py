@@ -14,7 +14,7 @@ from gs3lam.slam.budget import IntersectionBudget
 from gs3lam.slam.field import SGField
 from gs3lam.slam.finite import fused_step_if_finite
 from gs3lam.slam.frame import FrameTensors
-from gs3lam.slam.graphs import GraphedLoop
+from gs3lam.slam.graphs import GraphedLoop, capturable
 from gs3lam.slam.losses import cross_entropy_scale, semantic_targets
 from gs3lam.slam.pose import invert_rigid, pose_matrix, rotmat_to_quat
 from gs3lam.slam.render import RenderLoss, SemanticDecoder, render_field
@@ -254,7 +254,7 @@ def _track(
         # when re-tracking with every render synced (that capture would fail, and a failed
         # capture turns graphs off for the whole process).
         graphed = s.cuda_graph and budget is not None and budget.enabled and not synced
-        run = GraphedLoop(iteration, field.device, graphed, on_capture=lambda: _capturable(opt))
+        run = GraphedLoop(iteration, field.device, graphed, on_capture=lambda: capturable(opt))
         for it in range(s.iterations):
             if on_iteration is not None:
                 on_iteration()
@@ -290,13 +290,6 @@ def _track(
     )
     peak_value = None if budget is None or ran == 0 else int(host[19])
     return result, peak_value, capacity, bool(host[20])
-
-
-def _capturable(opt: torch.optim.Adam) -> None:
-    """Lets the optimizer's step be captured (torch refuses otherwise; for a fused Adam,
-    whose step counts are already on the device, the flag changes nothing else)."""
-    for group in opt.param_groups:
-        group["capturable"] = True
 
 
 def step_if_finite(

@@ -1,6 +1,6 @@
 """GraphedLoop (slam/graphs.py): eager on the CPU; on CUDA, eager warm-up calls, then one
-captured call replayed; a body that cannot be captured runs eagerly. And tracking whose
-iterations are replayed as a CUDA graph ends where eager tracking does."""
+captured call replayed; a body that cannot be captured runs eagerly. And tracking and
+mapping whose iterations are replayed as CUDA graphs end where eager ones do."""
 
 from __future__ import annotations
 
@@ -10,14 +10,27 @@ import logging
 import pytest
 import torch
 
+from gs3lam.datasets.demo import DemoScene
 from gs3lam.rasterizer._native import backends
+from gs3lam.slam import mapping
 from gs3lam.slam.budget import IntersectionBudget
 from gs3lam.slam.field import SGField
 from gs3lam.slam.graphs import GraphedLoop
-from gs3lam.slam.settings import tracking_settings
+from gs3lam.slam.keyframes import Keyframe
+from gs3lam.slam.mapping import map_frame
+from gs3lam.slam.render import SemanticDecoder
+from gs3lam.slam.settings import mapping_settings, tracking_settings
+from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame
 
-from .helpers import mapped_demo_frame, perturb_pose
+from .helpers import (
+    CPU,
+    demo_config,
+    demo_scene,
+    frame_tensors,
+    mapped_demo_frame,
+    perturb_pose,
+)
 
 HAS_CUDA = torch.cuda.is_available() and "cuda" in backends()
 
@@ -113,3 +126,118 @@ def test_graphed_tracking_ends_where_eager_tracking_does(mapped_on_cuda, monkeyp
     # CUDA sums the pose gradient with atomics: the two runs agree to float noise.
     assert float((graphed.c2w - eager.c2w).abs().max()) < 1e-4
     assert abs(graphed.best_loss - eager.best_loss) <= 1e-3 * abs(eager.best_loss)
+
+
+@pytest.fixture(scope="module")
+def mapped():
+    return mapped_demo_frame(60)
+
+
+def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyframe_scene=None):
+    """Demo frame 1 mapped for 12 iterations with frame 0 as a keyframe (RSKM, t_opt 2),
+    pruned at steps 0 and 6, with sync-free renders; returns the result, the map and the
+    GraphedLoops made."""
+    field, decoder, frame0, cfg, ignore, radius = mapped
+    frame1 = frame_tensors(demo_scene(2, 64, 48), 1)
+    if keyframe_scene is not None:
+        frame0 = frame_tensors(keyframe_scene, 0)
+    move = {k: getattr(frame0, k).to(device) for k in ("rgb", "depth", "labels", "K")}
+    frame0 = dataclasses.replace(frame0, **move)
+    frame1 = dataclasses.replace(frame1, **{k: getattr(frame1, k).to(device) for k in move})
+    field = SGField.from_state_dict(field.params, device)
+    dec = SemanticDecoder(16, decoder.conv.out_features).to(device)
+    dec.load_state_dict(decoder.state_dict())
+    budget = IntersectionBudget(True, 1.5)
+    budget.observe(frame0.index, keyframe_count)
+    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=(0, 6), cuda_graph=graph)
+    loops = []
+    real = mapping.GraphedLoop
+
+    def recording(*args, **kwargs):
+        loops.append(real(*args, **kwargs))
+        return loops[-1]
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(mapping, "GraphedLoop", recording)
+        result = map_frame(field, dec, frame1, frame1.gt_c2w, [Keyframe(frame0, frame0.gt_c2w)],
+                           s, 12, radius, torch.Generator().manual_seed(1), ignore,
+                           budget=budget)  # fmt: skip
+    return result, field, loops, budget
+
+
+def assert_same_map(a: SGField, b: SGField, atol: float = 0.0) -> None:
+    for k, v in a.params.items():
+        assert torch.allclose(v, b.params[k], rtol=0.0, atol=atol), k
+
+
+def test_graphed_mapping_on_the_cpu_is_mapping(mapped):
+    """On the CPU a GraphedLoop calls its body eagerly: the steps through the fixed view
+    buffers (copied in at each step, views alternating) are the plain steps, exactly."""
+    plain, plain_field, no_loops, _ = map_two_views(mapped, graph=False)
+    result, field, loops, budget = map_two_views(mapped, graph=True)
+    assert not no_loops
+    # Step 0 counts the current view (with the sync); a loop from step 1, and a new one
+    # after the pruning at step 6 (new parameter tensors), each called for its steps.
+    assert [loop.calls for loop in loops] == [5, 6]
+    assert result.last_loss == plain.last_loss and result.first_loss == plain.first_loss
+    assert result.skipped_steps == 0 and budget.overflows == 0
+    assert_same_map(field, plain_field)
+
+
+def test_graphed_steps_share_the_largest_capacity(mapped):
+    """A keyframe whose last count is far too small fails its plain renders (their steps
+    skipped); graphed, every view renders with the largest capacity, and it fits."""
+    plain, _, _, plain_budget = map_two_views(mapped, graph=False, keyframe_count=10)
+    result, _, _, budget = map_two_views(mapped, graph=True, keyframe_count=10)
+    assert plain.skipped_steps == 6 and plain_budget.overflows == 1
+    assert result.skipped_steps == 0 and budget.overflows == 0
+
+
+def test_a_view_of_another_size_takes_plain_steps(mapped):
+    """The buffers hold one image size: a keyframe of another one is mapped eagerly."""
+    small = demo_scene(1, 32, 24)
+    plain, plain_field, _, _ = map_two_views(mapped, graph=False, keyframe_scene=small)
+    result, field, loops, _ = map_two_views(mapped, graph=True, keyframe_scene=small)
+    assert [loop.calls for loop in loops] == [2, 3]  # the current frame's steps 2, 4 / 6, 8, 10
+    assert result.last_loss == plain.last_loss
+    assert_same_map(field, plain_field)
+
+
+def test_a_cpu_slam_run_asking_for_graphs_is_the_run_without(monkeypatch):
+    """The whole run through the graphed code paths (each GraphedLoop eager on the CPU):
+    keyframes drawn over several frames, renders sized by the budget."""
+    overrides = ("mapping.first_frame_iterations=20", "tracking.iterations=6",
+                 "mapping.iterations=8", "mapping.keyframe_every=2",
+                 "run.sync_free_renders=always")  # fmt: skip
+
+    def run(graphs: bool) -> Slam:
+        scene = DemoScene(num_frames=5, width=64, height=48)
+        slam = Slam(demo_config(*overrides, f"run.cuda_graphs={graphs}"), scene, CPU)
+        slam.run()
+        return slam
+
+    made = []
+    real = mapping.GraphedLoop
+
+    def recording(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(mapping, "GraphedLoop", recording)
+    on = run(True)
+    assert len(made) >= 4  # mapping of frames 1-4 took graphed steps
+    off = run(False)
+    for a, b in zip(on.state.poses, off.state.poses, strict=True):
+        assert torch.equal(a, b)
+    assert_same_map(on.state.field, off.state.field)
+
+
+@cuda_only
+def test_graphed_mapping_ends_where_eager_mapping_does(mapped):
+    plain, plain_field, _, _ = map_two_views(mapped, graph=False, device=torch.device("cuda"))
+    result, field, loops, _ = map_two_views(mapped, graph=True, device=torch.device("cuda"))
+    assert all(loop.graph is not None for loop in loops), "a graphed loop fell back to eager"
+    assert [loop.calls for loop in loops] == [5, 6] and result.skipped_steps == 0
+    # CUDA's backward adds with atomics: the two runs agree to float noise.
+    assert abs(result.last_loss - plain.last_loss) <= 1e-3 * abs(plain.last_loss)
+    assert_same_map(field, plain_field, atol=1e-3)
