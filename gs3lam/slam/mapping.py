@@ -329,8 +329,9 @@ def map_frame(
     drawn = window if s.keyframe_strategy == "lckm" else range(len(keyframes))
     graph_views = [current, *(keyframes[i].frame for i in drawn)] if graphed else []
     shared_capacity: int | None = None
+    plain_views: set[int] = set()
     static: StaticView | None = None
-    loop: GraphedLoop | None = None  # made anew after each pruning (new parameter tensors)
+    loop: GraphedLoop | None = None  # made anew after a pruning that removes Gaussians
     graphed_loss = torch.zeros((), device=field.device)
     graphed_count = torch.zeros((), dtype=torch.int64, device=field.device)
 
@@ -344,8 +345,10 @@ def map_frame(
         if on_iteration is not None:
             on_iteration()
         if it in s.prune_at:
-            pruned += prune(field, optimizer, s, scene_radius)
-            loop = None
+            removed = prune(field, optimizer, s, scene_radius)
+            pruned += removed
+            if removed:  # new parameter tensors: a new capture
+                loop = None
         if s.keyframe_strategy == "rskm":
             choice = rskm_choice(it, s.t_opt, len(keyframes), generator)
         else:
@@ -361,11 +364,15 @@ def map_frame(
             shared_capacity = _shared_capacity(graph_views, capacities, budget)
             if shared_capacity is not None:  # the current frame has been rendered: its size
                 static = StaticView(current, prepared[-1])
-                for v in graph_views:  # for budget.settle; views rendered already keep theirs
-                    if v.index not in peaks:
+                # Views rendered already with a capacity of their own keep it, and their
+                # plain steps, so that budget.settle judges each peak by its capacity.
+                plain_views = set(peaks)
+                for v in graph_views:
+                    if v.index not in plain_views:
                         capacities[v.index] = shared_capacity
         capacity = capacities.get(view)
-        if shared_capacity is not None and static.holds(frame, prepared[choice]):
+        if (shared_capacity is not None and view not in plain_views
+                and static.holds(frame, prepared[choice])):  # fmt: skip
             if loop is None:
                 loop = GraphedLoop(graphed_step, field.device, True,
                                    on_capture=lambda: capturable(optimizer))  # fmt: skip

@@ -133,10 +133,26 @@ def mapped():
     return mapped_demo_frame(60)
 
 
-def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyframe_scene=None):
+def drop_one_at_the_second_pruning(field, optimizer, s, scene_radius):
+    """mapping.prune, except that its second call removes the last Gaussian: the parameter
+    tensors then change mid-frame."""
+    drop_one_at_the_second_pruning.calls += 1
+    if drop_one_at_the_second_pruning.calls % 2 == 1:
+        return REAL_PRUNE(field, optimizer, s, scene_radius)
+    keep = torch.ones(field.num_gaussians, dtype=torch.bool, device=field.device)
+    keep[-1] = False
+    return field.keep(keep, optimizer)
+
+
+drop_one_at_the_second_pruning.calls = 0
+REAL_PRUNE = mapping.prune
+
+
+def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyframe_scene=None,
+                  prune=drop_one_at_the_second_pruning, **settings):  # fmt: skip
     """Demo frame 1 mapped for 12 iterations with frame 0 as a keyframe (RSKM, t_opt 2),
-    pruned at steps 0 and 6, with sync-free renders; returns the result, the map and the
-    GraphedLoops made."""
+    pruned at steps 0 and 6 (by `prune`), with sync-free renders; returns the result, the
+    map and the GraphedLoops made."""
     field, decoder, frame0, cfg, ignore, radius = mapped
     frame1 = frame_tensors(demo_scene(2, 64, 48), 1)
     if keyframe_scene is not None:
@@ -149,7 +165,8 @@ def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyfram
     dec.load_state_dict(decoder.state_dict())
     budget = IntersectionBudget(True, 1.5)
     budget.observe(frame0.index, keyframe_count)
-    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=(0, 6), cuda_graph=graph)
+    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=(0, 6), cuda_graph=graph,
+                            **settings)  # fmt: skip
     loops = []
     real = mapping.GraphedLoop
 
@@ -157,8 +174,10 @@ def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyfram
         loops.append(real(*args, **kwargs))
         return loops[-1]
 
+    drop_one_at_the_second_pruning.calls = 0
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(mapping, "GraphedLoop", recording)
+        patch.setattr(mapping, "prune", prune)
         result = map_frame(field, dec, frame1, frame1.gt_c2w, [Keyframe(frame0, frame0.gt_c2w)],
                            s, 12, radius, torch.Generator().manual_seed(1), ignore,
                            budget=budget)  # fmt: skip
@@ -179,8 +198,29 @@ def test_graphed_mapping_on_the_cpu_is_mapping(mapped):
     # Step 0 counts the current view (with the sync); a loop from step 1, and a new one
     # after the pruning at step 6 (new parameter tensors), each called for its steps.
     assert [loop.calls for loop in loops] == [5, 6]
+    assert result.pruned == plain.pruned == 1
     assert result.last_loss == plain.last_loss and result.first_loss == plain.first_loss
     assert result.skipped_steps == 0 and budget.overflows == 0
+    assert_same_map(field, plain_field)
+
+
+def test_a_pruning_that_removes_nothing_keeps_the_graph(mapped):
+    _, _, loops, _ = map_two_views(mapped, graph=True, prune=REAL_PRUNE)
+    assert [loop.calls for loop in loops] == [11]  # steps 1-11, the pruning at 6 a no-op
+
+
+def test_a_view_rendered_before_the_graph_keeps_its_capacity_and_plain_steps(mapped, monkeypatch):
+    """LCKM may draw a keyframe before the current frame has its count: that keyframe's
+    renders then keep the capacity they started with, so budget.settle judges its peak by
+    it (a graphed render of it at the shared capacity would be judged by the smaller one)."""
+    draws = iter([0, -1] * 6)  # the keyframe first, then alternately
+    monkeypatch.setattr(mapping, "lckm_choice", lambda window, generator: next(draws))
+    plain, plain_field, _, _ = map_two_views(mapped, graph=False, keyframe_strategy="lckm")
+    draws = iter([0, -1] * 6)
+    result, field, loops, budget = map_two_views(mapped, graph=True, keyframe_strategy="lckm")
+    # The current frame's steps 3, 5 (after its counted step 1) and 7, 9, 11 are graphed.
+    assert [loop.calls for loop in loops] == [2, 3]
+    assert result.last_loss == plain.last_loss and budget.overflows == 0
     assert_same_map(field, plain_field)
 
 
