@@ -9,12 +9,14 @@
 #include <utility>
 
 #include "../pointers.h"
+#include "ssim.h"
 #include "stages.h"
 
 namespace py = pybind11;
 using gs3lam::bind::as;
 using gs3lam::bind::blend_inputs;
 using gs3lam::bind::Ptr;
+using gs3lam::bind::ssim_images;
 
 namespace {
 
@@ -166,6 +168,34 @@ void bind_cuda(py::module_& m) {
                                                 as<float>(d_scales), as<float>(d_viewmat)};
         cu::project_backward(g, device_camera(viewmat, K, width, height, near_plane, far_plane),
                              as<const int32_t>(radii), up, out, as_stream(stream));
+      },
+      nogil);
+
+  // The SSIM loss of the SLAM mapping (gs3lam/slam/losses.py), not a rasterizer stage.
+  m.attr("ssim_max_radius_cuda") = cu::kSsimMaxRadius;
+  m.def("ssim_blocks_cuda", [](int height, int width, int channels) {
+    return cu::ssim_blocks(ssim_images(height, width, channels, 0, 0, 0, 0, 0, 0, 0));
+  });
+  m.def(
+      "ssim_forward_cuda",
+      [](int device, Ptr stream, int height, int width, int channels, Ptr image,
+         Ptr twice_reference, Ptr twice_mean, Ptr mean_squared_c1, Ptr variance_c2, Ptr window,
+         int radius, Ptr partials, Ptr block_sums) {
+        DeviceGuard guard(device);
+        cu::ssim_forward(ssim_images(height, width, channels, image, twice_reference, twice_mean,
+                                     mean_squared_c1, variance_c2, window, radius),
+                         as<float>(partials), as<float>(block_sums), as_stream(stream));
+      },
+      nogil);
+  m.def(
+      "ssim_backward_cuda",
+      [](int device, Ptr stream, int height, int width, int channels, Ptr image,
+         Ptr twice_reference, Ptr window, int radius, Ptr partials, Ptr upstream, Ptr grad_image) {
+        DeviceGuard guard(device);
+        cu::ssim_backward(
+            ssim_images(height, width, channels, image, twice_reference, 0, 0, 0, window, radius),
+            as<const float>(partials), as<const float>(upstream), as<float>(grad_image),
+            as_stream(stream));
       },
       nogil);
 }

@@ -10,7 +10,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from gs3lam.rasterizer._native import native
+from gs3lam.rasterizer._native import backends, native
 
 
 @functools.lru_cache(maxsize=8)
@@ -79,9 +79,9 @@ def ssim(img_a: torch.Tensor, img_b: torch.Tensor, window: int = 11, sigma: floa
 
 
 def ssim_to(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
-    """ssim(img_a, img_b) with img_b's statistics from SsimTarget.of(img_b). On the CPU
-    the native loss (csrc/cpu/ssim.cpp: one pass each way, no intermediate tensors),
-    elsewhere ssim_to_torch."""
+    """ssim(img_a, img_b) with img_b's statistics from SsimTarget.of(img_b). The native loss
+    (csrc/cpu/ssim.cpp, csrc/cuda/ssim.cu: one pass each way, no intermediate tensors)
+    where it can read the buffers, else ssim_to_torch."""
     if _native_fits(img_a, target):
         return _NativeSsim.apply(img_a, target)
     return ssim_to_torch(img_a, target)  # which also reports mismatched shapes
@@ -89,13 +89,20 @@ def ssim_to(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
 
 def _native_fits(img_a: torch.Tensor, target: SsimTarget) -> bool:
     """Whether the native loss can read these buffers: a float32 [H, W, C] image on the CPU
-    and float32 [1, C, H, W] contiguous statistics of the same size."""
-    if img_a.device.type != "cpu" or img_a.dtype != torch.float32 or img_a.dim() != 3:
+    or on a GPU of a CUDA build, and float32 [1, C, H, W] contiguous statistics of the same
+    size beside it."""
+    device = img_a.device
+    if img_a.dtype != torch.float32 or img_a.dim() != 3:
+        return False
+    if device.type == "cuda":
+        if "cuda" not in backends() or target.window // 2 > native().ssim_max_radius_cuda:
+            return False
+    elif device.type != "cpu":
         return False
     if target.window % 2 != 1:  # the native blur reads 2 (window // 2) + 1 taps
         return False
     h, w, c = img_a.shape
-    return all(t.device.type == "cpu" and t.dtype == torch.float32 and t.is_contiguous()
+    return all(t.device == device and t.dtype == torch.float32 and t.is_contiguous()
                and t.shape == (1, c, h, w) for t in target.statistics())  # fmt: skip
 
 
@@ -113,39 +120,63 @@ def ssim_to_torch(img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:
     return (num / den).mean()
 
 
+@functools.lru_cache(maxsize=8)
+def _device_taps(size: int, sigma: float, device: str) -> torch.Tensor:
+    return _window_taps(size, sigma, torch.float32).to(device)
+
+
 class _NativeSsim(torch.autograd.Function):
-    """ssim_to on the CPU by the native module: the map's partial derivatives with respect
-    to the blurred statistics are kept from the forward, and the backward blurs them back.
-    First derivatives only (the SLAM losses need no more; ssim_to_torch has them all)."""
+    """ssim_to by the native module: the map's partial derivatives with respect to the
+    blurred statistics are kept from the forward, and the backward blurs them back. The
+    upstream gradient is read by the native code (no host read: on CUDA, no sync). First
+    derivatives only (the SLAM losses need no more; ssim_to_torch has them all)."""
 
     @staticmethod
     def forward(ctx: Any, img_a: torch.Tensor, target: SsimTarget) -> torch.Tensor:  # type: ignore[override]
         a = img_a.detach().contiguous()
         h, w, c = a.shape
-        taps = _window_taps(target.window, target.sigma, torch.float32)
-        scratch = torch.empty(3 * c, h, w, dtype=torch.float32)  # whatever torch's default
-        partials = torch.empty(3 * c, h, w, dtype=torch.float32)
-        total = native().ssim_forward_cpu(
-            h, w, c, a.data_ptr(), *(t.data_ptr() for t in target.statistics()), taps.data_ptr(),
-            target.window // 2, scratch.data_ptr(), partials.data_ptr(),
-            torch.get_num_threads())  # fmt: skip
+        device = a.device
+        taps = _device_taps(target.window, target.sigma, str(device))
+        # float32 whatever torch's default dtype
+        partials = torch.empty(3 * c, h, w, device=device, dtype=torch.float32)
+        args = (h, w, c, a.data_ptr(), *(t.data_ptr() for t in target.statistics()),
+                taps.data_ptr(),
+                target.window // 2)  # fmt: skip
+        if device.type == "cuda":
+            sums = torch.empty(native().ssim_blocks_cuda(h, w, c), device=device,
+                               dtype=torch.float32)  # fmt: skip
+            native().ssim_forward_cuda(device.index, _stream(device), *args, partials.data_ptr(),
+                                       sums.data_ptr())  # fmt: skip
+            value = (sums.sum(dtype=torch.float64) / (h * w * c)).to(torch.float32)
+        else:
+            scratch = torch.empty(3 * c, h, w, dtype=torch.float32)
+            total = native().ssim_forward_cpu(*args, scratch.data_ptr(), partials.data_ptr(),
+                                              torch.get_num_threads())  # fmt: skip
+            value = torch.tensor(total / (h * w * c), dtype=torch.float32)
         ctx.save_for_backward(a, partials, target.twice_image, taps)
         ctx.radius = target.window // 2
-        return torch.tensor(total / (h * w * c), dtype=torch.float32)
+        return value
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # type: ignore[override]
         a, partials, twice_b, taps = ctx.saved_tensors
         h, w, c = a.shape
-        # Named, so that they live through the call; the native code reads the upstream
-        # gradient itself (no host read in the loop's own code).
-        out, scratch = torch.empty_like(a), torch.empty_like(partials)
+        # Named, so that they live through the call.
+        out = torch.empty_like(a)
         upstream = grad.detach().to(torch.float32).contiguous()
-        native().ssim_backward_cpu(
-            h, w, c, a.data_ptr(), twice_b.data_ptr(), taps.data_ptr(), ctx.radius,
-            partials.data_ptr(), upstream.data_ptr(), scratch.data_ptr(), out.data_ptr(),
-            torch.get_num_threads())  # fmt: skip
+        args = (h, w, c, a.data_ptr(), twice_b.data_ptr(), taps.data_ptr(), ctx.radius,
+                partials.data_ptr(), upstream.data_ptr())  # fmt: skip
+        if a.is_cuda:
+            native().ssim_backward_cuda(a.device.index, _stream(a.device), *args, out.data_ptr())
+        else:
+            scratch = torch.empty_like(partials)
+            native().ssim_backward_cpu(*args, scratch.data_ptr(), out.data_ptr(),
+                                       torch.get_num_threads())  # fmt: skip
         return out, None
+
+
+def _stream(device: torch.device) -> int:
+    return torch.cuda.current_stream(device).cuda_stream
 
 
 LEFT_OUT = -100  # F.cross_entropy's default ignore_index: a pixel without a semantic loss

@@ -1,5 +1,5 @@
 """The mapping loss's SSIM (zero-padded Gaussian window, separable) against a direct sum,
-and the native CPU loss against the torch ops."""
+and the native CPU and CUDA losses against the torch ops."""
 
 import dataclasses
 import math
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from gs3lam.rasterizer._native import backends
 from gs3lam.slam import losses
 from gs3lam.slam.losses import SsimTarget, ssim, ssim_to, ssim_to_torch
 
@@ -155,4 +156,44 @@ def test_an_even_window_is_left_to_the_torch_ops():
     gen = torch.Generator().manual_seed(7)
     a, b = torch.rand(12, 10, 3, generator=gen), torch.rand(12, 10, 3, generator=gen)
     even = dataclasses.replace(SsimTarget.of(b), window=10)
+    assert not losses._native_fits(a, even)
+
+
+HAS_CUDA = torch.cuda.is_available() and "cuda" in backends()
+needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="needs an NVIDIA GPU and a CUDA build")
+
+
+@pytest.mark.cuda
+@needs_cuda
+@pytest.mark.parametrize(
+    "shape, window", [((48, 64, 3), 11), ((37, 53, 3), 11), ((1, 1, 3), 11), ((30, 41, 1), 7),
+                      ((16, 16, 4), 31), ((40, 70, 3), 31), ((9, 33, 3), 1)])  # fmt: skip
+def test_the_cuda_ssim_is_the_torch_one(shape, window):
+    gen = torch.Generator().manual_seed(sum(shape) + window)
+    a = torch.rand(shape, generator=gen, dtype=torch.float64)
+    b = (0.6 * a + 0.4 * torch.rand(shape, generator=gen, dtype=torch.float64)).clamp(0, 1)
+    sigma = 1.5 if window > 1 else 0.5
+    value, grad, ref, ref_grad = native_and_torch(a, b, window, sigma)  # CPU native, float64
+    target = SsimTarget.of(b.float().cuda(), window, sigma)
+    x = a.float().cuda().requires_grad_(True)
+    assert losses._native_fits(x, target)
+    got = ssim_to(x, target)
+    (got_grad,) = torch.autograd.grad(got, x)
+    assert got.device.type == "cuda"
+    assert abs(float(got.detach()) - ref) <= 2e-6 * max(1.0, abs(ref))
+    scale = float(ref_grad.abs().max())
+    assert float((got_grad.cpu().double() - ref_grad).abs().max()) <= 1e-4 * scale
+    again = ssim_to(x, target)  # the same sums in the same order
+    assert float(again.detach()) == float(got.detach())
+    assert torch.equal(torch.autograd.grad(again, x)[0], got_grad)
+
+
+@pytest.mark.cuda
+@needs_cuda
+def test_a_cuda_window_beyond_the_shared_memory_takes_the_torch_ops():
+    a = torch.rand(20, 24, 3, device="cuda")
+    wide = SsimTarget.of(torch.rand(20, 24, 3, device="cuda"), 33, 5.0)
+    assert not losses._native_fits(a, wide)
+    assert type(ssim_to(a, wide).grad_fn).__name__ != "_NativeSsimBackward"
+    even = dataclasses.replace(SsimTarget.of(torch.rand(20, 24, 3, device="cuda")), window=10)
     assert not losses._native_fits(a, even)
