@@ -718,12 +718,13 @@ class RunConfig(_Section):
         1.5, "Capacity of a sync-free render over the count its view had last time (>= 1)."
     )
     cuda_graphs: bool = _field(
-        False,
+        True,
         "Replay each frame's tracking iterations, after two eager ones, as one CUDA graph "
         "(one launch per iteration instead of a few hundred), and mapping's between two "
-        "prunings, each view copied into fixed buffers first. Needs sync-free renders; "
-        "a capture that fails falls back to eager with a warning. Off: on an H100 it did not "
-        "pay on Replica, whose iterations are bound by the GPU (README).",
+        "prunings, each view copied into fixed buffers first. Only with sync-free renders, "
+        "so the CPU runs eagerly whatever this says; a capture that fails falls back to "
+        "eager with a warning. On Replica it halved tracking's time per iteration on an "
+        "H100 (README).",
     )
 
     def _validate(self) -> None:

@@ -152,7 +152,9 @@ def map_once(mapped, budget, keyframe_count: int | None):
     frame1 = frame_tensors(scene, 1)
     if keyframe_count is not None:
         budget.observe(frame0.index, keyframe_count)
-    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=())
+    # Plain steps: graphed mapping renders every view with the views' largest capacity
+    # (tests/slam/test_graphs.py).
+    s = dataclasses.replace(mapping_settings(cfg), t_opt=2, prune_at=(), cuda_graph=False)
     gen = torch.Generator().manual_seed(1)
     torch.manual_seed(0)
     dec = SemanticDecoder(16, scene.num_classes)
