@@ -41,15 +41,17 @@ GS3LAM_HD float footprint_limit(float opacity) {
 }
 
 // Per-axis half extent of the ellipse q <= limit (sqrt(limit * cov_xx) with
-// cov = conic^-1), never beyond the projection's radius.
+// cov = conic^-1), never beyond the projection's radius. Unfused arithmetic
+// here and below: every kernel that tests a footprint must decide alike.
 GS3LAM_HD float footprint_half_extent(float limit, float cov_axis, float radius) {
-  const float h = sqrtf(limit * cov_axis) * 1.0001f + 1e-3f;
+  const float h = add_unfused(mul_unfused(sqrtf(limit * cov_axis), 1.0001f), 1e-3f);
   return min_of(h, radius);  // NaN (degenerate conic): the radius
 }
 
-// Both half extents (x, y) of that ellipse.
-GS3LAM_HD Vec2 footprint_half_extents(Sym2 conic, float limit, int radius) {
-  const float inv_det = 1.0f / (conic.a * conic.c - conic.b * conic.b);
+// Both half extents (x, y) of the ellipse q <= limit.
+GS3LAM_HD Vec2 ellipse_half_extents(Sym2 conic, float limit, int radius) {
+  const float det = add_unfused(mul_unfused(conic.a, conic.c), -mul_unfused(conic.b, conic.b));
+  const float inv_det = 1.0f / det;
   const float r = static_cast<float>(radius);
   return {footprint_half_extent(limit, conic.c * inv_det, r),
           footprint_half_extent(limit, conic.a * inv_det, r)};
@@ -59,7 +61,7 @@ GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float 
                               int radius) {
   Footprint f{mean2d, conic, footprint_limit(opacity), 0, -1, 0, -1, {0, 0, -1, -1}, 0, 0};
   if (radius <= 0 || !(f.limit >= 0.0f)) return f;
-  const Vec2 h = footprint_half_extents(conic, f.limit, radius);
+  const Vec2 h = ellipse_half_extents(conic, f.limit, radius);
   f.px0 = max_of(ceilf(mean2d.x - h.x), 0.0f);
   f.px1 = min_of(floorf(mean2d.x + h.x), static_cast<float>(cam.width - 1));
   f.py0 = max_of(ceilf(mean2d.y - h.y), 0.0f);
@@ -72,8 +74,11 @@ GS3LAM_HD Footprint footprint(const Camera& cam, Vec2 mean2d, Sym2 conic, float 
 
 // q at offset (dx, dy) minus a rounding allowance relative to its terms, <= limit.
 GS3LAM_HD bool footprint_within(const Footprint& f, float dx, float dy) {
-  const float xx = f.conic.a * dx * dx, yy = f.conic.c * dy * dy, xy = 2.0f * f.conic.b * dx * dy;
-  return xx + xy + yy - 1e-5f * (xx + fabsf(xy) + yy) <= f.limit;
+  const float xx = mul_unfused(f.conic.a * dx, dx), yy = mul_unfused(f.conic.c * dy, dy);
+  const float xy = mul_unfused(2.0f * f.conic.b * dx, dy);
+  const float q = add_unfused(add_unfused(xx, xy), yy);
+  const float allowance = mul_unfused(1e-5f, add_unfused(add_unfused(xx, fabsf(xy)), yy));
+  return add_unfused(q, -allowance) <= f.limit;
 }
 
 // Whether the ellipse meets the box [x0, x1] x [y0, y1] of pixel centres: the

@@ -102,8 +102,9 @@ struct BlendInputs {
   const float* background;  // [3]
   const int32_t* sorted_ids;
   const int64_t* tile_starts;
-  // CUDA: [n_isect], each entry's sort key: tile id << 8 | the warps of the
-  // tile the entry can reach (cuda/warp_layout.cuh). Unused by the CPU.
+  // CUDA: [n_isect], each entry's sort key: its tile id above the bits of the
+  // warps of the tile it can reach (cuda/warp_layout.cuh); null: every warp
+  // walks every entry. Unused by the CPU.
   const uint32_t* entry_keys = nullptr;
   // CUDA: [n_tiles], the order the blend kernels take the tiles in (longest
   // lists first); null = row-major. The CPU schedules its own tiles.

@@ -72,6 +72,7 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
   const int64_t end = min(offsets[j], capacity);
   int64_t at = j == 0 ? 0 : offsets[j - 1];
   const int tiles_x = cam.tiles_x();
+  const int64_t n_tiles = static_cast<int64_t>(tiles_x) * cam.tiles_y();
   for_each_tile_xy(f, [&](int tx, int ty) {
     if (at < end) {
       keys[at] = static_cast<uint32_t>(ty * tiles_x + tx) << kReachBits | warps_reached(f, tx, ty);
@@ -79,12 +80,12 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
     }
     ++at;
   });
-  // The projection counted the same tiles with the same code, so this fills
-  // [offsets[j - 1], offsets[j]) exactly; but its kernel may compile a float
-  // test of the footprint a hair differently (contractions into FMAs), and a
-  // slot left unwritten would send the tile ranges and the blend into garbage.
+  // The projection counted these tiles with the same (unfused) arithmetic, so
+  // the walk fills [offsets[j - 1], offsets[j]) exactly. Should the two ever
+  // disagree, a tile would be lost or listed empty, but no slot is written
+  // twice or left with the garbage that sends the tile ranges astray.
   for (; at < end; ++at) {
-    keys[at] = unused_key(static_cast<int64_t>(tiles_x) * cam.tiles_y());
+    keys[at] = unused_key(n_tiles);
     ids[at] = 0;
   }
 }
@@ -104,7 +105,7 @@ __global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const uint3
                                    int64_t* starts) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n_isect) return;
-  const int64_t tile = keys[i] >> kReachBits;
+  const int64_t tile = keys[i] >> kReachBits;  // <= n_tiles, the unused slots' id
   const int64_t prev = i == 0 ? -1 : static_cast<int64_t>(keys[i - 1] >> kReachBits);
   for (int64_t t = prev + 1; t <= tile; ++t) starts[t] = i;
   if (i == n_isect - 1)

@@ -23,7 +23,8 @@ __device__ void write_failed_pixel(int width, const PixelOfTile& pix, const Blen
 }
 
 // One block per tile, one thread per pixel; the tile's Gaussians are staged
-// in shared memory batch by batch and every thread walks them front to back.
+// in shared memory batch by batch, and each warp walks those that can reach
+// its pixels front to back.
 template <int NC>
 __global__ void __launch_bounds__(kBlockPixels)
     blend_forward_kernel(int width, int height, BlendInputs in, BlendOutputs out, int f_offset,

@@ -36,8 +36,9 @@ __device__ __forceinline__ GradientTarget gradient_target(const BlendInputs& in,
 }
 
 // One block per tile, one thread per pixel, back to front over the tile's list
-// (the transmittance recovered by division). All threads walk the same entries
-// in lockstep: each Gaussian's gradient components are summed across the warp
+// (the transmittance recovered by division). The threads of a warp walk the
+// entries that can reach its pixels in lockstep: each Gaussian's gradient
+// components are summed across the warp
 // with one reduce-scatter, and the lane holding a component's sum adds it to
 // global memory (a fire-and-forget reduction, where float atomics in shared
 // memory would be compare-and-swap loops).

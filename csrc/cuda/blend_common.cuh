@@ -30,6 +30,7 @@ struct Batch {
   static constexpr int kSize = Size;
   static constexpr int kVecs = (4 + NC) / 4;  // colour (3), depth (1), features (NC)
   static_assert((4 + NC) % 4 == 0, "channel counts are compiled in multiples of 4");
+  static_assert(Size % 32 == 0, "a batch is made of whole reach words");
   float4 geom[kSize];       // mean2d x, y, conic a, b
   float2 geom2[kSize];      // conic c, opacity
   float4 ch[kSize][kVecs];  // channel c of entry k: component c % 4 of ch[k][c / 4]
@@ -62,7 +63,8 @@ __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
 
 // Thread t stages entry `first + t` of the tile list (t < count); features
 // [f_offset, f_offset + f_count) of the current pass, zero-padded to NC.
-// Returns the warps the entry reaches (its key's low bits, see warps_reached).
+// Returns the warps the entry reaches (its key's low bits, see warps_reached;
+// all of them without keys).
 template <int NC, int Size>
 __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_t entry, int t,
                                                    int f_offset, int f_count, Batch<NC, Size>& b) {
@@ -81,7 +83,7 @@ __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_
     b.ch[t][q] = make_float4(c < f_count ? f[c] : 0.0f, c + 1 < f_count ? f[c + 1] : 0.0f,
                              c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
   }
-  return in.entry_keys[entry] & kReachMask;
+  return in.entry_keys != nullptr ? in.entry_keys[entry] & kReachMask : kReachMask;
 }
 
 // Stages entries [first, first + count) of the tile list (count <= Size) and their reach

@@ -25,12 +25,14 @@ static_assert(kWarpWidth * kWarpHeight == 32 && kTileSize % kWarpWidth == 0 &&
 // sort orders on the id bits alone, so the low bits travel with the entry.
 constexpr int kReachBits = kWarps;
 constexpr uint32_t kReachMask = (1u << kReachBits) - 1u;
-static_assert(kReachBits <= 8, "the reach bits and a tile id share 32 bits");
+// Images of up to 32768 x 32768 pixels (validation.py) have under 2^22 tiles.
+static_assert(kReachBits + 23 <= 32, "the reach bits and a tile id (and n_tiles) share 32 bits");
 
 // Bit w set: the footprint's pixel box (core/bin.h, clamped to the image) meets the
-// 8 x 4 pixels of warp w in tile (tx, ty). Outside that box every pixel finds alpha
-// below 1/255 or beyond the 3-sigma cut, so a warp whose bit is clear skips the
-// entry, and no pixel's value changes.
+// 8 x 4 pixels of warp w in tile (tx, ty). Outside that box a pixel finds alpha below
+// 1/255 or is beyond the 3-sigma cut (to the float rounding of the box: a needle a
+// pixel or so wide and 100 across may have a faint pixel just outside, which the CPU's
+// blend clips to the same box), so a warp whose bit is clear skips the entry.
 __device__ __forceinline__ uint32_t warps_reached(const Footprint& f, int tx, int ty) {
   uint32_t bits = 0u;
 #pragma unroll

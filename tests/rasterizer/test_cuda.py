@@ -194,6 +194,50 @@ def test_tile_order_is_a_permutation_longest_lists_first():
     assert (later_longest - lengths).max() <= lengths.max() // 1023 + 1
 
 
+@pytest.mark.parametrize("which", ["random", "needles", "crowd"])
+def test_warp_tags_change_no_pixel(which):
+    """The blend with every warp walking every entry (all tag bits set) against the blend
+    with binning's tags: the tags skip only entries that reach none of a warp's pixels, so
+    the forward is the same to the bit and the gradients to the atomics' noise."""
+    from dataclasses import replace
+
+    from gs3lam.rasterizer import stages
+
+    scene = {
+        "random": lambda: random_scene(3000, seed=4, isotropic=False, width=203, height=117),
+        "needles": lambda: faint_elongated_scene(anisotropic=True),
+        "crowd": lambda: single_tile_crowd(3000, seed=2),
+    }[which]()
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    appearance = (s["colors"], s["features"], s["background"])
+    proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam, appearance)
+    tagged = stages.bin_gaussians(proj, cam)
+    every_warp = replace(tagged, entry_keys=tagged.entry_keys | 0xFF)
+    assert not torch.equal(tagged.entry_keys, every_warp.entry_keys)  # some warps skip some
+    outs = [stages.blend(proj, b, s["opacities"], *appearance, cam) for b in (tagged, every_warp)]
+    for k in ("color", "features", "depth", "transmittance", "n_contrib"):
+        assert torch.equal(getattr(outs[0], k), getattr(outs[1], k)), k
+    a, b = outs
+    ups = [torch.randn_like(t) for t in (a.color, a.features, a.depth, a.transmittance)]
+    grads = [
+        stages.blend_backward(
+            proj,
+            bins,
+            s["opacities"],
+            *appearance,
+            out.transmittance,
+            out.n_contrib,
+            None,
+            *ups,
+            cam,
+        )  # fmt: skip
+        for bins, out in ((tagged, a), (every_warp, b))
+    ]
+    for k in ("means2d", "conics", "depths", "opacities", "colors", "features", "background"):
+        assert rel_l2(getattr(grads[0], k), getattr(grads[1], k)) <= 1e-5, k
+
+
 def test_non_default_stream():
     scene = random_scene(400, seed=3, isotropic=False)
     ref = render(scene, cuda_native)
