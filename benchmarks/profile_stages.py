@@ -2,6 +2,7 @@
 events (or the CPU clock), plus the host-side cost of a whole call.
 
     python benchmarks/profile_stages.py --device cuda --n 300000 --res 1200x680
+    python benchmarks/profile_stages.py --device cuda --host   # + where the host time goes
 """
 
 from __future__ import annotations
@@ -25,6 +26,12 @@ def main() -> None:
         "--kernels",
         action="store_true",
         help="also print per-kernel GPU times of forward+backward (torch.profiler)",
+    )
+    p.add_argument(
+        "--host",
+        action="store_true",
+        help="also print where a forward call's host time goes: torch ops and CUDA runtime "
+        "calls (torch.profiler), and Python functions with the native calls (cProfile)",
     )
     a = p.parse_args()
     import gs3lam
@@ -108,6 +115,8 @@ def main() -> None:
             torch.cuda.synchronize()
     if a.kernels and cuda:
         print_kernel_table(kw, a.iters)
+    if a.host:
+        print_host_tables(kw, a.iters, cuda)
     res["intersections"] = int(bins.sorted_ids.numel())
     res["visible"] = int((proj.radii > 0).sum())
     res["mean n_contrib"] = float(bl.n_contrib.float().mean())
@@ -138,6 +147,40 @@ def print_kernel_table(kw: dict, iters: int) -> None:
             step()
         torch.cuda.synchronize()
     print(prof.key_averages().table(sort_by="cuda_time_total", row_limit=25))
+
+
+def print_host_tables(kw: dict, iters: int, cuda: bool) -> None:
+    """Host time of `iters` forward calls: by torch op and CUDA runtime call (self CPU time),
+    then by Python function, the native stage calls among them (cProfile; a call that
+    waits for the GPU counts the wait)."""
+    import cProfile
+    import pstats
+
+    from torch.profiler import ProfilerActivity, profile
+
+    import gs3lam
+
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    with torch.no_grad():
+        gs3lam.rasterize(**kw)
+        with profile(activities=activities) as prof:
+            for _ in range(iters):
+                gs3lam.rasterize(**kw)
+            if cuda:
+                torch.cuda.synchronize()
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=20))
+        profiler = cProfile.Profile()
+        profiler.enable()
+        for _ in range(iters):
+            gs3lam.rasterize(**kw)
+        profiler.disable()
+    stats = pstats.Stats(profiler).stats  # (file, line, name) -> (cc, calls, tt, ct, callers)
+    rows = sorted(stats.items(), key=lambda kv: -kv[1][2])[:20]
+    print(f"{'function':<56} {'calls':>6} {'self us':>9} {'total us':>9}  (per forward call)")
+    for (file, line, name), (_, calls, tt, ct, _) in rows:
+        where = name if file == "~" else f"{Path(file).name}:{line}({name})"
+        per_call = (calls / iters, 1e6 * tt / iters, 1e6 * ct / iters)
+        print(f"{where[:56]:<56} {per_call[0]:6.1f} {per_call[1]:9.1f} {per_call[2]:9.1f}")
 
 
 if __name__ == "__main__":
