@@ -101,8 +101,9 @@ GS3LAM_HD float min_of(float a, float b) {
 // A product and a sum each rounded on its own, never fused into a multiply-add.
 // The tile tests of bin.h run in two CUDA kernels (the projection counts a
 // Gaussian's tiles, binning lists them into the slots counted) that must decide
-// alike, and nvcc fuses wherever a kernel's code happens to let it. The CPU build
-// fuses nothing in these files (-ffp-contract=off), so the values are its own.
+// alike, and nvcc fuses wherever a kernel's code happens to let it. On the host
+// these are the plain operators: the CPU projection and binning are built with
+// -ffp-contract=off, so their values are what they were.
 GS3LAM_HD float mul_unfused(float a, float b) {
 #if defined(__CUDA_ARCH__)
   return __fmul_rn(a, b);
