@@ -64,6 +64,10 @@ class SsimTarget:
         """The four tensors, in the order the native loss takes them."""
         return (self.twice_image, self.twice_mean, self.mean_squared_c1, self.variance_c2)
 
+    def cloned(self) -> SsimTarget:
+        """The same target in tensors of its own."""
+        return SsimTarget(*(t.clone() for t in self.statistics()), self.window, self.sigma)
+
     @staticmethod
     def of(img: torch.Tensor, window: int = 11, sigma: float = 1.5) -> SsimTarget:
         """img: [H, W, C] in [0, 1]."""

@@ -207,10 +207,8 @@ class StaticView:
         # live in the instance's __dict__: here they are buffers that load() overwrites.
         vars(self.frame).update(valid_depth=frame.valid_depth.clone(),
                                 valid_count=frame.valid_count.clone())  # fmt: skip
-        t = constants.ssim_target
-        ssim = dataclasses.replace(t, **{k: getattr(t, k).clone() for k in _SSIM_TENSORS})
         targets = constants.semantic_targets
-        self.constants = FrameConstants(constants.viewmat.clone(), ssim,
+        self.constants = FrameConstants(constants.viewmat.clone(), constants.ssim_target.cloned(),
                                         None if targets is None else targets.clone())  # fmt: skip
         self.loaded: int | None = None  # the choice whose tensors the buffers hold
 
@@ -226,15 +224,11 @@ class StaticView:
             self.loaded = choice
 
 
-_SSIM_TENSORS = ("twice_image", "twice_mean", "mean_squared_c1", "variance_c2")
-
-
 def _view_tensors(frame: FrameTensors, constants: FrameConstants) -> list[torch.Tensor]:
     """What mapping_loss reads of a view, given its constants."""
-    t = constants.ssim_target
     extra = [] if constants.semantic_targets is None else [constants.semantic_targets]
     return [frame.rgb, frame.depth, frame.K, frame.valid_depth, frame.valid_count,
-            constants.viewmat, *(getattr(t, k) for k in _SSIM_TENSORS), *extra]  # fmt: skip
+            constants.viewmat, *constants.ssim_target.statistics(), *extra]  # fmt: skip
 
 
 def mapping_loss(

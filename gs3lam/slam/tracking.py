@@ -90,17 +90,20 @@ def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 _INF = float("inf")
 
 
+def _nan_as_inf(values: torch.Tensor) -> torch.Tensor:
+    """NaN made +inf, infinities kept (nan_to_num would make them the largest floats)."""
+    return values.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
+
+
 def selected_masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """masked_median by nanmedian's selection, the values off the mask made NaN."""
-    kept = values.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
-    median = torch.where(mask, kept, float("nan")).nanmedian()
-    return median.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
+    median = torch.where(mask, _nan_as_inf(values), float("nan")).nanmedian()
+    return _nan_as_inf(median)
 
 
 def sorted_masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """masked_median by a sort of the values, those off the mask (and NaNs) made +inf."""
-    kept = values.nan_to_num(nan=_INF, posinf=_INF, neginf=-_INF)
-    ordered = torch.where(mask, kept, _INF).reshape(-1).sort().values
+    ordered = torch.where(mask, _nan_as_inf(values), _INF).reshape(-1).sort().values
     lower_middle = (mask.sum() - 1).clamp(min=0).div(2, rounding_mode="floor")
     return ordered.take(lower_middle)
 
