@@ -26,9 +26,22 @@ class GraphedLoop(Generic[T]):
     every call after; returns what an eager call returned (None for a replay).
     `enabled` False, or a device other than CUDA: always eager. on_capture: called just
     before the capture. A capture that fails (an op that cannot be captured) is logged,
-    and every loop of the process stays eager from then on."""
+    and every loop of the process stays eager from then on.
+
+    warmup 0 captures the first call: for a body whose lazily made state (an optimizer's
+    moments) an eager call before the loop has made already.
+
+    The SLAM loops capture a graph or two per frame, so a capture must be cheap. Unlike
+    `torch.cuda.graph`, this one neither waits for the device nor empties the allocator's
+    cache, and every capture on a device draws from one memory pool, which the previous
+    captures' freed memory returns to: none needs fresh device memory of its own. That is
+    safe because a loop's graph is never replayed after a newer capture (torch's rule for
+    shared pools: replays in capture order)."""
 
     broken = False  # a capture failed: no more tries in this process (each costs a call)
+    # Per device index: the capture stream and the memory pool that every capture shares.
+    _capture_streams: dict[int, torch.cuda.Stream] = {}
+    _pools: dict[int, tuple] = {}
 
     def __init__(
         self,
@@ -41,7 +54,7 @@ class GraphedLoop(Generic[T]):
         self.body = body
         self.device = device
         self.enabled = enabled and device.type == "cuda" and not GraphedLoop.broken
-        self.warmup = max(1, warmup)
+        self.warmup = max(0, warmup)
         self.on_capture = on_capture
         self.calls = 0
         self.graph: torch.cuda.CUDAGraph | None = None
@@ -70,9 +83,18 @@ class GraphedLoop(Generic[T]):
         if self.on_capture is not None:
             self.on_capture()
         graph = torch.cuda.CUDAGraph()
+        index = torch.device(self.device).index
+        index = torch.cuda.current_device() if index is None else index
+        if index not in GraphedLoop._pools:
+            GraphedLoop._capture_streams[index] = torch.cuda.Stream(index)
+            GraphedLoop._pools[index] = torch.cuda.graph_pool_handle()
         try:
-            with torch.cuda.graph(graph):
-                self.body()
+            with torch.cuda.stream(GraphedLoop._capture_streams[index]):
+                graph.capture_begin(GraphedLoop._pools[index])
+                try:
+                    self.body()
+                finally:
+                    graph.capture_end()
         except RuntimeError as why:
             logger.warning("CUDA graph capture failed, running eagerly from now on: %s", why)
             GraphedLoop.broken = True

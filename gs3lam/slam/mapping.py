@@ -367,8 +367,9 @@ def map_frame(
         capacity = capacities.get(view)
         if (shared_capacity is not None and view not in plain_views
                 and static.holds(frame, prepared[choice])):  # fmt: skip
-            if loop is None:
-                loop = GraphedLoop(graphed_step, field.device, True,
+            if loop is None:  # step 0 ran eagerly (the current view's count): Adam has
+                # its moments, and the first graphed step can be the capture
+                loop = GraphedLoop(graphed_step, field.device, True, warmup=0,
                                    on_capture=lambda: capturable(optimizer))  # fmt: skip
             static.load(choice, frame, prepared[choice])
             loop()

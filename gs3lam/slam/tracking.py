@@ -257,7 +257,9 @@ def _track(
         # when re-tracking with every render synced (that capture would fail, and a failed
         # capture turns graphs off for the whole process).
         graphed = s.cuda_graph and budget is not None and budget.enabled and not synced
-        run = GraphedLoop(iteration, field.device, graphed, on_capture=lambda: capturable(opt))
+        # One eager call first: it makes the pose optimiser's moments.
+        run = GraphedLoop(iteration, field.device, graphed, warmup=1,
+                          on_capture=lambda: capturable(opt))  # fmt: skip
         for it in range(s.iterations):
             if on_iteration is not None:
                 on_iteration()

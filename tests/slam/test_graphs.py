@@ -66,13 +66,38 @@ def test_on_the_cpu_every_call_is_eager():
 
 
 @cuda_only
-@pytest.mark.parametrize("warmup", [1, 2])
+@pytest.mark.parametrize("warmup", [0, 1, 2])
 def test_cuda_calls_after_the_warmup_are_replays(warmup):
     x = torch.zeros((), device="cuda")
     loop = GraphedLoop(counter_body(x), x.device, enabled=True, warmup=warmup)
     values = [loop() for _ in range(6)]
     assert float(x) == 6 and loop.graph is not None
     assert all(v is not None for v in values[:warmup]) and all(v is None for v in values[warmup:])
+
+
+@cuda_only
+def test_captures_keep_the_allocators_cache_and_share_one_pool():
+    """torch.cuda.graph empties the cache before a capture and gives each graph a pool of
+    its own; a SLAM run captures a graph or two per frame, so GraphedLoop does neither."""
+    x = torch.zeros((), device="cuda")
+
+    def body():  # a temporary allocated and freed inside the capture
+        x.add_(torch.ones(1 << 18, device="cuda").sum())
+
+    torch.cuda.synchronize()
+    cached = torch.empty(64 << 20, dtype=torch.uint8, device="cuda")
+    del cached  # 64 MiB the cache keeps
+    before = torch.cuda.memory_reserved()
+    first = GraphedLoop(body, x.device, enabled=True, warmup=0)
+    first()
+    after_first = torch.cuda.memory_reserved()
+    assert after_first >= before, "the capture released the allocator's cached memory"
+    second = GraphedLoop(body, x.device, enabled=True, warmup=0)
+    second()  # its temporary reuses the pool memory the first capture freed
+    second()
+    assert torch.cuda.memory_reserved() == after_first
+    assert first.graph is not None and second.graph is not None
+    assert float(x) == 3 * (1 << 18)
 
 
 @cuda_only
