@@ -39,9 +39,12 @@ class GraphedLoop(Generic[T]):
     shared pools: replays in capture order)."""
 
     broken = False  # a capture failed: no more tries in this process (each costs a call)
-    # Per device index: the capture stream and the memory pool that every capture shares.
+    # Per device index: the capture stream and the memory pool that every capture shares,
+    # and the newest graph, kept alive: torch refuses a pool to a capture once every graph
+    # that used it is gone (its use count back to zero).
     _capture_streams: dict[int, torch.cuda.Stream] = {}
     _pools: dict[int, tuple] = {}
+    _newest: dict[int, torch.cuda.CUDAGraph] = {}
 
     def __init__(
         self,
@@ -100,7 +103,7 @@ class GraphedLoop(Generic[T]):
             GraphedLoop.broken = True
             self.enabled = False
             return self.body()  # this call's iteration, which the failed capture did not run
-        self.graph = graph
+        self.graph = GraphedLoop._newest[index] = graph
         graph.replay()  # a capture runs nothing: this is the call's iteration
         return None
 

@@ -98,6 +98,11 @@ def test_captures_keep_the_allocators_cache_and_share_one_pool():
     assert torch.cuda.memory_reserved() == after_first
     assert first.graph is not None and second.graph is not None
     assert float(x) == 3 * (1 << 18)
+    # The pool outlives the loops that used it: a capture after they are gone still works.
+    del first, second
+    third = GraphedLoop(body, x.device, enabled=True, warmup=0)
+    third()
+    assert third.graph is not None and not GraphedLoop.broken and float(x) == 4 * (1 << 18)
 
 
 @cuda_only
