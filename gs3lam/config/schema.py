@@ -719,12 +719,12 @@ class RunConfig(_Section):
     )
     cuda_graphs: bool = _field(
         True,
-        "Replay each frame's tracking iterations, after two eager ones, as one CUDA graph "
-        "(one launch per iteration instead of a few hundred), and mapping's between two "
-        "prunings, each view copied into fixed buffers first. Only with sync-free renders, "
-        "so the CPU runs eagerly whatever this says; a capture that fails falls back to "
-        "eager with a warning. On Replica it halved tracking's time per iteration on an "
-        "H100 (README).",
+        "Replay each frame's tracking iterations, after an eager one, as one CUDA graph "
+        "(one launch per iteration instead of a few hundred), and mapping's after its first "
+        "(synced) step, between two prunings, each view copied into fixed buffers first. "
+        "Only with sync-free renders, so the CPU runs eagerly whatever this says; a capture "
+        "that fails falls back to eager with a warning. On Replica it halved tracking's time "
+        "per iteration on an H100 (README).",
     )
 
     def _validate(self) -> None:

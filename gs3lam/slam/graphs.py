@@ -20,13 +20,32 @@ logger = logging.getLogger(__name__)
 T = TypeVar("T")
 
 
+class _CaptureContext:
+    """What every capture on one device shares: a capture stream and a warm-up stream of
+    their own (never one of torch's pooled side streams, which other code may be handed),
+    and one memory pool, held open by a graph that is never replayed (`keeper`): torch
+    refuses a pool to a capture once no graph holds it, and the loops' graphs come and go."""
+
+    def __init__(self, index: int):
+        self.capture_stream = torch.cuda.Stream(index)
+        self.warmup_stream = torch.cuda.Stream(index)
+        self.pool = torch.cuda.graph_pool_handle()
+        self.keeper = torch.cuda.CUDAGraph()
+        with torch.cuda.stream(self.capture_stream):
+            self.keeper.capture_begin(self.pool)
+            torch.zeros(1, device=torch.device("cuda", index))  # a graph of one node
+            self.keeper.capture_end()
+
+
 class GraphedLoop(Generic[T]):
     """Calls `body()` eagerly for its first `warmup` calls (on a side stream, as torch
     asks before a capture), then captures one call as a CUDA graph and replays it for
     every call after; returns what an eager call returned (None for a replay).
     `enabled` False, or a device other than CUDA: always eager. on_capture: called just
     before the capture. A capture that fails (an op that cannot be captured) is logged,
-    and every loop of the process stays eager from then on.
+    and every loop of the process stays eager from then on; one that runs out of memory
+    is tried once more after the allocator has released its cache, then leaves this
+    loop eager.
 
     warmup 0 captures the first call: for a body whose lazily made state (an optimizer's
     moments) an eager call before the loop has made already.
@@ -39,12 +58,7 @@ class GraphedLoop(Generic[T]):
     shared pools: replays in capture order)."""
 
     broken = False  # a capture failed: no more tries in this process (each costs a call)
-    # Per device index: the capture stream and the memory pool that every capture shares,
-    # and the newest graph, kept alive: torch refuses a pool to a capture once every graph
-    # that used it is gone (its use count back to zero).
-    _capture_streams: dict[int, torch.cuda.Stream] = {}
-    _pools: dict[int, tuple] = {}
-    _newest: dict[int, torch.cuda.CUDAGraph] = {}
+    _contexts: dict[int, _CaptureContext] = {}  # per device index
 
     def __init__(
         self,
@@ -73,37 +87,65 @@ class GraphedLoop(Generic[T]):
             return self._on_side_stream()
         return self._capture()
 
+    def _index(self) -> int:
+        return self.device.index if self.device.index is not None else torch.cuda.current_device()
+
+    def _context(self) -> _CaptureContext:
+        index = self._index()
+        if index not in GraphedLoop._contexts:
+            GraphedLoop._contexts[index] = _CaptureContext(index)
+        return GraphedLoop._contexts[index]
+
     def _on_side_stream(self) -> T:
         main = torch.cuda.current_stream(self.device)
-        side = torch.cuda.Stream(self.device)
+        side = self._context().warmup_stream
         side.wait_stream(main)
         with torch.cuda.stream(side):
             out = self.body()
         main.wait_stream(side)
         return out
 
-    def _capture(self) -> T | None:
-        if self.on_capture is not None:
-            self.on_capture()
+    def _record(self) -> torch.cuda.CUDAGraph:
+        """One call of the body captured (nothing runs)."""
+        context = self._context()
         graph = torch.cuda.CUDAGraph()
-        index = torch.device(self.device).index
-        index = torch.cuda.current_device() if index is None else index
-        if index not in GraphedLoop._pools:
-            GraphedLoop._capture_streams[index] = torch.cuda.Stream(index)
-            GraphedLoop._pools[index] = torch.cuda.graph_pool_handle()
         try:
-            with torch.cuda.stream(GraphedLoop._capture_streams[index]):
-                graph.capture_begin(GraphedLoop._pools[index])
+            with torch.cuda.stream(context.capture_stream):
+                graph.capture_begin(context.pool)
                 try:
                     self.body()
                 finally:
                     graph.capture_end()
+        except RuntimeError:
+            # A failed capture may leave its pool unusable (still marked as recording, in
+            # some torch versions): the next capture starts a new context.
+            GraphedLoop._contexts.pop(self._index(), None)
+            raise
+        return graph
+
+    def _capture(self) -> T | None:
+        if self.on_capture is not None:
+            self.on_capture()
+        try:
+            try:
+                graph = self._record()
+            except torch.cuda.OutOfMemoryError:
+                # Mid-capture the allocator cannot hand its cached memory back to the
+                # driver (torch.cuda.graph empties the cache first for this): do it now,
+                # and try once more.
+                torch.cuda.empty_cache()
+                graph = self._record()
+        except torch.cuda.OutOfMemoryError as why:
+            logger.warning("CUDA graph capture ran out of memory, this loop runs eagerly: %s",
+                           why)  # fmt: skip
+            self.enabled = False
+            return self.body()  # this call's iteration, which the failed capture did not run
         except RuntimeError as why:
             logger.warning("CUDA graph capture failed, running eagerly from now on: %s", why)
             GraphedLoop.broken = True
             self.enabled = False
-            return self.body()  # this call's iteration, which the failed capture did not run
-        self.graph = GraphedLoop._newest[index] = graph
+            return self.body()
+        self.graph = graph
         graph.replay()  # a capture runs nothing: this is the call's iteration
         return None
 

@@ -39,7 +39,7 @@ class TrackingSettings:
     # than stop_tolerance (a fraction) since the last check; 0 = run all iterations.
     stop_tolerance: float = 0.0
     stop_window: int = 20
-    # Replay each frame's iterations, after two eager ones, as one CUDA graph (graphs.py);
+    # Replay each frame's iterations, after an eager one, as one CUDA graph (graphs.py);
     # needs sync-free renders (an IntersectionBudget), else ignored.
     cuda_graph: bool = False
 

@@ -43,10 +43,13 @@ def cuda_only(test):
 
 @pytest.fixture(autouse=True)
 def graphs_allowed():
-    """A failed capture turns graphs off for the process: each test starts with them on."""
+    """A failed capture turns graphs off for the process: each test starts with them on,
+    and with no capture context (streams, memory pool) left by another."""
     GraphedLoop.broken = False
+    GraphedLoop._contexts.clear()
     yield
     GraphedLoop.broken = False
+    GraphedLoop._contexts.clear()
 
 
 def counter_body(x: torch.Tensor):
@@ -98,11 +101,32 @@ def test_captures_keep_the_allocators_cache_and_share_one_pool():
     assert torch.cuda.memory_reserved() == after_first
     assert first.graph is not None and second.graph is not None
     assert float(x) == 3 * (1 << 18)
-    # The pool outlives the loops that used it: a capture after they are gone still works.
+    # The pool outlives the loops that used it (torch refuses a pool no graph holds): a
+    # capture after they are gone still works.
     del first, second
     third = GraphedLoop(body, x.device, enabled=True, warmup=0)
     third()
     assert third.graph is not None and not GraphedLoop.broken and float(x) == 4 * (1 << 18)
+
+
+@cuda_only
+def test_a_capture_out_of_memory_is_tried_again_after_the_cache_is_released(monkeypatch):
+    x = torch.zeros((), device="cuda")
+    loop = GraphedLoop(counter_body(x), x.device, enabled=True, warmup=0)
+    real, calls, released = loop._record, [], []
+
+    def out_of_memory_once():
+        calls.append(1)
+        if len(calls) == 1:
+            raise torch.cuda.OutOfMemoryError("out of memory (a test)")
+        return real()
+
+    monkeypatch.setattr(loop, "_record", out_of_memory_once)
+    monkeypatch.setattr(torch.cuda, "empty_cache", lambda: released.append(1))
+    loop()
+    loop()
+    assert len(calls) == 2 and released == [1] and loop.graph is not None
+    assert float(x) == 2 and not GraphedLoop.broken
 
 
 @cuda_only
