@@ -21,10 +21,11 @@ T = TypeVar("T")
 
 
 class _CaptureContext:
-    """What every capture on one device shares: a capture stream and a warm-up stream of
-    their own (never one of torch's pooled side streams, which other code may be handed),
-    and one memory pool, held open by a graph that is never replayed (`keeper`): torch
-    refuses a pool to a capture once no graph holds it, and the loops' graphs come and go."""
+    """What every capture on one device shares: a capture stream and a warm-up stream, the
+    same ones for every loop (a fresh side stream per warm-up would, one time in torch's 32,
+    be the capture stream, and eager work there outlives a graph's workspaces), and one
+    memory pool, held open by a graph that is never replayed (`keeper`): torch refuses a
+    pool to a capture once no graph holds it, and the loops' graphs come and go."""
 
     def __init__(self, index: int):
         self.capture_stream = torch.cuda.Stream(index)
