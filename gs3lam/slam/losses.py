@@ -305,19 +305,30 @@ def _band_weights(weight_big: float, weight_small: float, device: str, dtype: to
 
 
 def depth_adaptive_scale_regularization(
-    scales: torch.Tensor, weight_big: float, weight_small: float, band_sigmas: float = 2.0
+    scales: torch.Tensor,
+    weight_big: float,
+    weight_small: float,
+    band_sigmas: float = 2.0,
+    in_play: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """DSR (Eq. 9): mean s of the scales above mu + 2 sigma, mean -log s below mu - 2 sigma.
 
-    scales: activated scales, [N, 1] or [N, 3]; mu and sigma over all of them.
+    scales: activated scales, [N, 1] or [N, 3]; mu and sigma over all of them, or over the
+    Gaussians whose in_play ([N] of 1 and 0) is 1: the others (set aside by a pruning)
+    count nowhere and get no gradient, as if removed. The moments are summed in two
+    passes, the mask multiplied in: all ones give the very values of no mask.
     """
     s = scales.reshape(-1)
     if s.numel() < 2:
         return s.sum() * 0.0
     with torch.no_grad():
-        sigma, mu = torch.std_mean(s)
+        mask = torch.ones_like(s) if in_play is None else in_play[:, None].expand_as(scales)
+        mask = mask.reshape(-1)
+        n = mask.sum()
+        mu = (s * mask).sum() / n
+        sigma = ((s - mu).square() * mask).sum().div(n - 1).sqrt()
         band = band_sigmas * sigma
-        outside = torch.stack([s > mu + band, s < mu - band])  # [2, N]: big, small
+        outside = torch.stack([s > mu + band, s < mu - band]) & (mask > 0)  # [2, N]: big, small
         counts = outside.sum(1).clamp(min=1)
     # Both bands in one pass: masked means without boolean indexing (no host sync), an
     # empty band adding 0; the minus of -log s is in the weights.

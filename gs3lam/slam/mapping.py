@@ -160,15 +160,21 @@ def cap_mask(mask: torch.Tensor, current: int, cap: int, frame_index: int) -> to
     return keep.reshape(mask.shape)
 
 
-def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) -> int:
-    """Removes near-transparent Gaussians and those far too big or small for the scene."""
+def prune_mask(field: SGField, s: MappingSettings, scene_radius: float) -> torch.Tensor:
+    """[N] bool: False for the near-transparent Gaussians and those far too big or small
+    for the scene."""
     with torch.no_grad():
         largest = field.scales().max(dim=1).values
         smallest = field.scales().min(dim=1).values
         keep = field.opacities() >= s.prune_opacity
         keep &= largest <= s.prune_big_scale * scene_radius
         keep &= smallest >= s.prune_small_scale * scene_radius
-    return field.keep(keep, optimizer)
+    return keep
+
+
+def prune(field: SGField, optimizer, s: MappingSettings, scene_radius: float) -> int:
+    """Removes the Gaussians prune_mask rejects; returns how many."""
+    return field.keep(prune_mask(field, s, scene_radius), optimizer)
 
 
 @dataclass(frozen=True)
@@ -240,16 +246,20 @@ def mapping_loss(
     ignore_index: int | None,
     constants: FrameConstants | None = None,
     max_intersections: int | None = None,
+    in_play: torch.Tensor | None = None,
 ) -> RenderLoss:
     """The loss, with its render's intersection count and status (a failed render is NaN,
     and so is this loss: its terms are masked by the frame's valid depth, not the render).
 
     constants: frame_constants(frame, c2w, ...), when the caller keeps them across
-    iterations."""
+    iterations. in_play: [N] 1 or 0, 0 for the Gaussians a pruning has set aside (map_frame
+    removes them at the end of the frame): not rendered, not regularised, no gradient."""
     semantics = decoder is not None and frame.labels is not None and s.weight_semantic > 0
     if constants is None:
         constants = frame_constants(frame, c2w, s, field.device, ignore_index)
     inputs = field.render_inputs()
+    if in_play is not None:  # opacity 0: culled by the projection
+        inputs["opacities"] = inputs["opacities"] * in_play
     r = render_field(field, constants.viewmat, frame.K, frame.width, frame.height,
                      semantics=semantics, inputs=inputs,
                      max_intersections=max_intersections)  # fmt: skip
@@ -267,7 +277,7 @@ def mapping_loss(
     loss = torch.add(loss, dssim, alpha=s.weight_color * s.ssim_weight)
     if s.dsr:
         loss = loss + depth_adaptive_scale_regularization(
-            inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas
+            inputs["scales"], s.dsr_weight_big, s.dsr_weight_small, s.dsr_band_sigmas, in_play
         )
     return RenderLoss(loss, r.intersections, r.status)
 
@@ -308,9 +318,15 @@ def map_frame(
     # Restored if, despite the per-step checks, the map ends the frame non-finite.
     snapshot = _snapshot(field, decoder)
 
+    # From the first graphed step: 1 for the Gaussians in play, 0 for those a pruning has
+    # set aside, updated in place, so that a pruning does not change the parameter tensors
+    # (which would need a new capture, the device idle while the host records it); the
+    # Gaussians set aside are removed at the end of the frame.
+    in_play: torch.Tensor | None = None
+
     def step(frame: FrameTensors, c2w, constants: FrameConstants, capacity: int | None):
         loss, count, _ = mapping_loss(field, decoder, frame, c2w, s, ignore_index, constants,
-                                      capacity)  # fmt: skip
+                                      capacity, in_play)  # fmt: skip
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         value = loss.detach()  # kept on the device: reading it would make every step wait
@@ -338,7 +354,9 @@ def map_frame(
     for it in range(iterations):
         if on_iteration is not None:
             on_iteration()
-        if it in s.prune_at:
+        if it in s.prune_at and in_play is not None:
+            in_play.mul_(prune_mask(field, s, scene_radius))
+        elif it in s.prune_at:
             removed = prune(field, optimizer, s, scene_radius)
             pruned += removed
             if removed:  # new parameter tensors: a new capture
@@ -369,6 +387,8 @@ def map_frame(
                 and static.holds(frame, prepared[choice])):  # fmt: skip
             if loop is None:  # step 0 ran eagerly (the current view's count): Adam has
                 # its moments, and the first graphed step can be the capture
+                if in_play is None:
+                    in_play = torch.ones(field.num_gaussians, device=field.device)
                 loop = GraphedLoop(graphed_step, field.device, True, warmup=0,
                                    on_capture=lambda: capturable(optimizer))  # fmt: skip
             static.load(choice, frame, prepared[choice])
@@ -389,6 +409,8 @@ def map_frame(
     if on_iteration is not None:
         on_iteration()
     optimizer.zero_grad(set_to_none=True)  # leave no gradients on the map
+    if in_play is not None:  # the Gaussians set aside go now (the optimizer goes too)
+        pruned += field.keep(in_play > 0)
     skipped_steps = 0
     if iterations > 0:  # the one host read of the frame, with the views' intersection peaks
         views = list(peaks)

@@ -86,3 +86,35 @@ def test_anisotropic_scales_are_pooled_over_all_axes():
     value = float(dsr(aniso, W_BIG, W_SMALL, 2.0))
     assert value == pytest.approx(float(dsr(flat, W_BIG, W_SMALL, 2.0)), rel=1e-12)
     assert value == pytest.approx(float(dsr(s, W_BIG, W_SMALL, 2.0)), rel=1e-3)
+
+
+def test_gaussians_out_of_play_count_nowhere():
+    """A mapping pruning in the middle of a frame's CUDA graph sets Gaussians aside (in_play
+    0) instead of removing them: the loss and the others' gradients are those of the map
+    without them, theirs are zero; all in play is no mask at all, to the bit."""
+    s, big, small = clustered_scales()
+    s = torch.cat([s, torch.tensor([[9.0], [0.01], [1.0]], dtype=s.dtype)])  # set aside
+    in_play = torch.ones(len(s), dtype=s.dtype)
+    in_play[-3:] = 0
+    leaf = s.clone().requires_grad_(True)
+    value = dsr(leaf, W_BIG, W_SMALL, 2.0, in_play)
+    value.backward()
+    kept = s[:-3].clone().requires_grad_(True)
+    expected = dsr(kept, W_BIG, W_SMALL, 2.0)
+    expected.backward()
+    assert value.item() == pytest.approx(expected.item(), rel=1e-12)
+    assert torch.allclose(leaf.grad[:-3], kept.grad, rtol=1e-12, atol=0.0)
+    assert torch.equal(leaf.grad[-3:], torch.zeros_like(leaf.grad[-3:]))
+    everyone = dsr(s, W_BIG, W_SMALL, 2.0, torch.ones(len(s), dtype=s.dtype))
+    assert torch.equal(everyone, dsr(s, W_BIG, W_SMALL, 2.0))
+
+
+def test_anisotropic_scales_are_set_aside_by_row():
+    s = torch.rand(50, 3, dtype=torch.float64) + 0.5
+    s[7] = torch.tensor([20.0, 0.001, 1.0], dtype=s.dtype)  # far outside the band: set aside
+    in_play = torch.ones(50, dtype=s.dtype)
+    in_play[7] = 0
+    kept = torch.cat([s[:7], s[8:]])
+    assert float(dsr(s, W_BIG, W_SMALL, 2.0, in_play)) == pytest.approx(
+        float(dsr(kept, W_BIG, W_SMALL, 2.0)), rel=1e-12
+    )

@@ -187,26 +187,26 @@ def mapped():
     return mapped_demo_frame(60)
 
 
-def drop_one_at_the_second_pruning(field, optimizer, s, scene_radius):
-    """mapping.prune, except that its second call removes the last Gaussian: the parameter
-    tensors then change mid-frame."""
+def drop_one_at_the_second_pruning(field, s, scene_radius):
+    """mapping.prune_mask, except that its second call also rejects the last Gaussian: a
+    pruning then removes one mid-frame (plain steps: new parameter tensors; graphed steps:
+    that Gaussian set aside until the end of the frame)."""
     drop_one_at_the_second_pruning.calls += 1
-    if drop_one_at_the_second_pruning.calls % 2 == 1:
-        return REAL_PRUNE(field, optimizer, s, scene_radius)
-    keep = torch.ones(field.num_gaussians, dtype=torch.bool, device=field.device)
-    keep[-1] = False
-    return field.keep(keep, optimizer)
+    keep = REAL_PRUNE_MASK(field, s, scene_radius)
+    if drop_one_at_the_second_pruning.calls % 2 == 0:
+        keep[-1] = False
+    return keep
 
 
 drop_one_at_the_second_pruning.calls = 0
-REAL_PRUNE = mapping.prune
+REAL_PRUNE_MASK = mapping.prune_mask
 
 
 def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyframe_scene=None,
-                  prune=drop_one_at_the_second_pruning, **settings):  # fmt: skip
+                  prune_mask=drop_one_at_the_second_pruning, **settings):  # fmt: skip
     """Demo frame 1 mapped for 12 iterations with frame 0 as a keyframe (RSKM, t_opt 2),
-    pruned at steps 0 and 6 (by `prune`), with sync-free renders; returns the result, the
-    map and the GraphedLoops made."""
+    pruned at steps 0 and 6 (by `prune_mask`), with sync-free renders; returns the result,
+    the map and the GraphedLoops made."""
     field, decoder, frame0, cfg, ignore, radius = mapped
     frame1 = frame_tensors(demo_scene(2, 64, 48), 1)
     if keyframe_scene is not None:
@@ -231,7 +231,7 @@ def map_two_views(mapped, graph: bool, device=CPU, keyframe_count=10**6, keyfram
     drop_one_at_the_second_pruning.calls = 0
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(mapping, "GraphedLoop", recording)
-        patch.setattr(mapping, "prune", prune)
+        patch.setattr(mapping, "prune_mask", prune_mask)
         result = map_frame(field, dec, frame1, frame1.gt_c2w, [Keyframe(frame0, frame0.gt_c2w)],
                            s, 12, radius, torch.Generator().manual_seed(1), ignore,
                            budget=budget)  # fmt: skip
@@ -249,18 +249,25 @@ def test_graphed_mapping_on_the_cpu_is_mapping(mapped):
     plain, plain_field, no_loops, _ = map_two_views(mapped, graph=False)
     result, field, loops, budget = map_two_views(mapped, graph=True)
     assert not no_loops
-    # Step 0 counts the current view (with the sync); a loop from step 1, and a new one
-    # after the pruning at step 6 (new parameter tensors), each called for its steps.
-    assert [loop.calls for loop in loops] == [5, 6]
+    # Step 0 counts the current view (with the sync); one loop from step 1: the pruning at
+    # step 6 sets its Gaussian aside (the same parameter tensors), removed after step 11.
+    assert [loop.calls for loop in loops] == [11]
     assert result.pruned == plain.pruned == 1
-    assert result.last_loss == plain.last_loss and result.first_loss == plain.first_loss
-    assert result.skipped_steps == 0 and budget.overflows == 0
+    assert field.num_gaussians == plain_field.num_gaussians
+    assert result.first_loss == plain.first_loss and result.skipped_steps == 0
+    assert budget.overflows == 0
+    # The Gaussian set aside renders nothing and has no gradient, as if removed; DSR's
+    # moments are then sums over one more (zero) term, which may round differently.
+    assert result.last_loss == pytest.approx(plain.last_loss, rel=1e-6)
+    assert_same_map(field, plain_field, atol=1e-6)
+
+
+def test_a_pruning_that_removes_nothing_is_plain_mapping_exactly(mapped):
+    plain, plain_field, _, _ = map_two_views(mapped, graph=False, prune_mask=REAL_PRUNE_MASK)
+    result, field, loops, _ = map_two_views(mapped, graph=True, prune_mask=REAL_PRUNE_MASK)
+    assert [loop.calls for loop in loops] == [11]  # steps 1-11
+    assert result.pruned == plain.pruned == 0 and result.last_loss == plain.last_loss
     assert_same_map(field, plain_field)
-
-
-def test_a_pruning_that_removes_nothing_keeps_the_graph(mapped):
-    _, _, loops, _ = map_two_views(mapped, graph=True, prune=REAL_PRUNE)
-    assert [loop.calls for loop in loops] == [11]  # steps 1-11, the pruning at 6 a no-op
 
 
 def test_a_view_rendered_before_the_graph_keeps_its_capacity_and_plain_steps(mapped, monkeypatch):
@@ -272,10 +279,10 @@ def test_a_view_rendered_before_the_graph_keeps_its_capacity_and_plain_steps(map
     plain, plain_field, _, _ = map_two_views(mapped, graph=False, keyframe_strategy="lckm")
     draws = iter([0, -1] * 6)
     result, field, loops, budget = map_two_views(mapped, graph=True, keyframe_strategy="lckm")
-    # The current frame's steps 3, 5 (after its counted step 1) and 7, 9, 11 are graphed.
-    assert [loop.calls for loop in loops] == [2, 3]
-    assert result.last_loss == plain.last_loss and budget.overflows == 0
-    assert_same_map(field, plain_field)
+    # The current frame's steps 3, 5, 7, 9, 11 (after its counted step 1) are graphed.
+    assert [loop.calls for loop in loops] == [5]
+    assert result.last_loss == pytest.approx(plain.last_loss, rel=1e-6) and budget.overflows == 0
+    assert_same_map(field, plain_field, atol=1e-6)  # a Gaussian set aside at step 6
 
 
 def test_graphed_steps_share_the_largest_capacity(mapped):
@@ -292,9 +299,9 @@ def test_a_view_of_another_size_takes_plain_steps(mapped):
     small = demo_scene(1, 32, 24)
     plain, plain_field, _, _ = map_two_views(mapped, graph=False, keyframe_scene=small)
     result, field, loops, _ = map_two_views(mapped, graph=True, keyframe_scene=small)
-    assert [loop.calls for loop in loops] == [2, 3]  # the current frame's steps 2, 4 / 6, 8, 10
-    assert result.last_loss == plain.last_loss
-    assert_same_map(field, plain_field)
+    assert [loop.calls for loop in loops] == [5]  # the current frame's steps 2, 4, 6, 8, 10
+    assert result.last_loss == pytest.approx(plain.last_loss, rel=1e-6)
+    assert_same_map(field, plain_field, atol=1e-6)  # a Gaussian set aside at step 6
 
 
 def test_a_cpu_slam_run_asking_for_graphs_is_the_run_without(monkeypatch):
@@ -331,7 +338,7 @@ def test_graphed_mapping_ends_where_eager_mapping_does(mapped):
     plain, plain_field, _, _ = map_two_views(mapped, graph=False, device=torch.device("cuda"))
     result, field, loops, _ = map_two_views(mapped, graph=True, device=torch.device("cuda"))
     assert all(loop.graph is not None for loop in loops), "a graphed loop fell back to eager"
-    assert [loop.calls for loop in loops] == [5, 6] and result.skipped_steps == 0
+    assert [loop.calls for loop in loops] == [11] and result.skipped_steps == 0
     # CUDA's backward adds with atomics: the two runs agree to float noise.
     assert abs(result.last_loss - plain.last_loss) <= 1e-3 * abs(plain.last_loss)
     assert_same_map(field, plain_field, atol=1e-3)
