@@ -721,7 +721,8 @@ class RunConfig(_Section):
         True,
         "Replay each frame's tracking iterations, after an eager one, as one CUDA graph "
         "(one launch per iteration instead of a few hundred), and mapping's after its first "
-        "(synced) step, between two prunings, each view copied into fixed buffers first. "
+        "(synced) step, each view copied into fixed buffers first (a pruning sets Gaussians "
+        "aside until the frame ends). "
         "Only with sync-free renders, so the CPU runs eagerly whatever this says; a capture "
         "that fails falls back to eager with a warning. On Replica it halved tracking's time "
         "per iteration on an H100 (README).",

@@ -4,8 +4,9 @@ kernels per iteration, and on a GPU their host cost, not the GPU, sets the pace.
 The body must keep its state in tensors it updates in place (a replay re-runs the very
 kernels of the capture, on the same memory), make no host read, and have shapes that do
 not change between calls: a tracking iteration on a frozen map, rendered with an
-intersection capacity (budget.py), is such a body; so is a mapping iteration between two
-prunings, whose view is copied into fixed buffers before each call.
+intersection capacity (budget.py), is such a body; so is a mapping iteration, whose view is
+copied into fixed buffers before each call (a pruning amid the graphed steps sets Gaussians
+aside instead of removing them, mapping.py).
 """
 
 from __future__ import annotations

@@ -388,7 +388,7 @@ def map_frame(
             if loop is None:  # step 0 ran eagerly (the current view's count): Adam has
                 # its moments, and the first graphed step can be the capture
                 if in_play is None:
-                    in_play = torch.ones(field.num_gaussians, device=field.device)
+                    in_play = torch.ones_like(field.params["opacity_logits"].detach())
                 loop = GraphedLoop(graphed_step, field.device, True, warmup=0,
                                    on_capture=lambda: capturable(optimizer))  # fmt: skip
             static.load(choice, frame, prepared[choice])
@@ -412,7 +412,7 @@ def map_frame(
     if in_play is not None:  # the Gaussians set aside go now (the optimizer goes too)
         pruned += field.keep(in_play > 0)
     skipped_steps = 0
-    if iterations > 0:  # the one host read of the frame, with the views' intersection peaks
+    if iterations > 0:  # the frame's host read (with the removal's above), and the peaks
         views = list(peaks)
         scalars = [first, last, skipped.to(first.dtype), *(peaks[v] for v in views)]
         host = torch.stack([x.to(first.device, torch.float64) for x in scalars]).tolist()
