@@ -128,7 +128,9 @@ def test_the_fused_cuda_loss_is_the_plain_one(shape, features, classes, decoder_
     upstream gradient (M_obs) included; without the decoder's gradient (tracking) too."""
     gen = torch.Generator().manual_seed(classes)
     feats = torch.randn(*shape, features, generator=gen)
-    decoder = SemanticDecoder(features, classes)
+    with torch.random.fork_rng():  # the same decoder whatever ran before
+        torch.manual_seed(classes)
+        decoder = SemanticDecoder(features, classes)
     labels = torch.randint(0, classes, shape, generator=gen)
     targets = semantic_targets(labels, torch.rand(shape, generator=gen) < 0.7, None)
     targets[: shape[0] // 2, : shape[1] // 3] = LEFT_OUT  # whole warps without a loss
@@ -150,8 +152,26 @@ def test_the_fused_cuda_loss_is_the_plain_one(shape, features, classes, decoder_
     plain = loss_and_grads("cpu", torch.float64,
                            lambda d, f, t: semantic_cross_entropy(d(f), t))  # fmt: skip
     assert bool((fused[0][targets == LEFT_OUT] == 0).all())
-    for got, want in zip(fused, plain, strict=True):
+    for got, want in zip(fused[:2], plain[:2], strict=True):  # the loss, the features' gradient
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-5), float((got - want).abs().max())
+    # The decoder's gradients sum a term per pixel in float32, so an entry whose terms cancel
+    # out is only as exact as their magnitudes: about 5e-8 of sum |term| in a plain blocked
+    # float32 sum of the (520, 520) case, where a relative tolerance fails for some decoders.
+    magnitudes = decoder_term_magnitudes(feats, decoder, targets, upstream) if decoder_grads else []
+    for got, want, magnitude in zip(fused[2:], plain[2:], magnitudes, strict=True):
+        excess = (got - want).abs() - (1e-4 * want.abs() + 1e-6 * magnitude + 1e-6)
+        assert float(excess.max()) <= 0, float((got - want).abs().max())
+
+
+def decoder_term_magnitudes(feats, decoder, targets, upstream):
+    """sum over pixels of |term| for each entry of the decoder's weight and bias gradients
+    (float64): |dL/dlogits| times |features|, and |dL/dlogits|."""
+    f = feats.double()
+    logits = F.linear(f, decoder.conv.weight.double(), decoder.conv.bias.double())
+    logits = logits.detach().requires_grad_(True)
+    (semantic_cross_entropy(logits, targets) * upstream.double()).sum().backward()
+    g = logits.grad.abs().reshape(-1, logits.shape[-1])
+    return g.T @ f.abs().reshape(g.shape[0], -1), g.sum(0)
 
 
 @pytest.mark.cuda
