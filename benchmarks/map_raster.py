@@ -32,7 +32,7 @@ def main() -> None:
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES),
                    help="what to time (one mode alone, e.g. under a kernel profiler)")  # fmt: skip
     p.add_argument("--json", default="bench_results/map_raster.json")
-    a = p.parse_args()
+    a = p.parse_intermixed_args()  # overrides may come before or after the options
     if a.frames < 1 or a.reps < 1:
         p.error("--frames and --reps must be >= 1")
     modes = list(dict.fromkeys(a.modes))  # a mode named twice is timed once

@@ -39,7 +39,7 @@ def main() -> None:
                    help="start from the last checkpoint of this run (same config)")  # fmt: skip
     p.add_argument("--rows", type=int, default=30, help="ops listed")
     p.add_argument("--json", default="bench_results/profile_slam.json")
-    a = p.parse_args()
+    a = p.parse_intermixed_args()  # overrides may come before or after the options
     from torch.profiler import ProfilerActivity, profile
 
     from gs3lam.config import load_config

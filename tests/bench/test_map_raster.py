@@ -37,7 +37,9 @@ def time_demo_map(run_dir, tmp_path, *args):
 
 
 def test_map_raster_times_the_three_modes_over_the_chosen_poses(demo_run, tmp_path):
-    result, stdout = time_demo_map(demo_run, tmp_path, "--frames", "3", "--reps", "2")
+    # With an override after the options (the run's own value), as gs3lam-run takes them.
+    result, stdout = time_demo_map(demo_run, tmp_path, "--frames", "3", "--reps", "2",
+                                   "data.last_frame=3")  # fmt: skip
     # 4 poses in the run: 3 of them spread over it, first and last included.
     assert result["pose_indices"] == [0, 2, 3] and result["reps"] == 2
     assert (result["width"], result["height"]) == (160, 120) and result["gaussians"] > 1000

@@ -45,8 +45,9 @@ def test_profile_slam_starts_from_a_runs_checkpoint(tmp_path):
     done = subprocess.run(run, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     out = tmp_path / "p.json"
-    cmd = [sys.executable, str(SCRIPT), "demo", *small, "--checkpoint", str(run_dir),
-           "--frames", "0", "--rows", "3", "--json", str(out)]  # fmt: skip
+    # An override after the options too, as gs3lam-run takes them.
+    cmd = [sys.executable, str(SCRIPT), "demo", *small[:-1], "--checkpoint", str(run_dir),
+           "--frames", "0", "--rows", "3", "--json", str(out), small[-1]]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert json.loads(out.read_text())["frame"] == 3  # the run's frames 0-2 were not redone
