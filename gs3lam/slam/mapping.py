@@ -341,7 +341,7 @@ def map_frame(
     shared_capacity: int | None = None
     plain_views: set[int] = set()
     static: StaticView | None = None
-    loop: GraphedLoop | None = None  # made anew after a pruning that removes Gaussians
+    loop: GraphedLoop | None = None  # made at the first graphed step, with in_play
     graphed_loss = torch.zeros((), device=field.device)
     graphed_count = torch.zeros((), dtype=torch.int64, device=field.device)
 
@@ -354,13 +354,11 @@ def map_frame(
     for it in range(iterations):
         if on_iteration is not None:
             on_iteration()
-        if it in s.prune_at and in_play is not None:
-            in_play.mul_(prune_mask(field, s, scene_radius))
-        elif it in s.prune_at:
-            removed = prune(field, optimizer, s, scene_radius)
-            pruned += removed
-            if removed:  # new parameter tensors: a new capture
-                loop = None
+        if it in s.prune_at:
+            if in_play is not None:  # graphed steps have begun: set aside, the graph kept
+                in_play.mul_(prune_mask(field, s, scene_radius))
+            else:
+                pruned += prune(field, optimizer, s, scene_radius)
         if s.keyframe_strategy == "rskm":
             choice = rskm_choice(it, s.t_opt, len(keyframes), generator)
         else:
@@ -387,8 +385,7 @@ def map_frame(
                 and static.holds(frame, prepared[choice])):  # fmt: skip
             if loop is None:  # step 0 ran eagerly (the current view's count): Adam has
                 # its moments, and the first graphed step can be the capture
-                if in_play is None:
-                    in_play = torch.ones_like(field.params["opacity_logits"].detach())
+                in_play = torch.ones_like(field.params["opacity_logits"].detach())
                 loop = GraphedLoop(graphed_step, field.device, True, warmup=0,
                                    on_capture=lambda: capturable(optimizer))  # fmt: skip
             static.load(choice, frame, prepared[choice])
