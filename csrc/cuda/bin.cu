@@ -3,6 +3,7 @@
 #include <cub/block/block_scan.cuh>
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
+#include <stdexcept>
 #include <type_traits>
 
 #include "../core/bin.h"
@@ -39,14 +40,9 @@ __global__ void depth_keys_kernel(int64_t n, const float* depths, const int64_t*
   ids[i] = static_cast<int32_t>(i);
 }
 
-// report = {intersection count, input status}, for one transfer to the host;
-// with a capacity (>= 0), a count above it is an error of the call.
-__global__ void report_kernel(int64_t n, const int64_t* offsets, int64_t capacity, int32_t* status,
-                              int64_t* report) {
-  const int64_t count = n > 0 ? offsets[n - 1] : 0;
-  if (capacity >= 0 && count > capacity) *status |= kIntersectionOverflow;
-  report[0] = count;
-  report[1] = *status;
+// A call given a capacity (>= 0): a count above it is an error of the call.
+__global__ void overflow_kernel(int64_t capacity, ProjectionReport* report) {
+  if (report->intersections > capacity) report->status |= kIntersectionOverflow;
 }
 
 // The key of a slot that holds no entry: tile id n_tiles, which sorts after
@@ -178,10 +174,43 @@ size_t presort_temp_bytes(int64_t n) {
   return sort_bytes > scan_bytes ? sort_bytes : scan_bytes;
 }
 
+// Pinned host memory for the report and an event marking its copy, one pair
+// per host thread and device (kept for the life of the process).
+struct ReportReadback {
+  ProjectionReport* host = nullptr;
+  cudaEvent_t copied = nullptr;
+};
+
+ReportReadback& report_readback() {
+  constexpr int kMaxDevices = 64;
+  thread_local ReportReadback slots[kMaxDevices];
+  int device = 0;
+  cudaGetDevice(&device);
+  if (device < 0 || device >= kMaxDevices) throw std::runtime_error("gs3lam: CUDA device index");
+  ReportReadback& r = slots[device];
+  if (r.host == nullptr) {
+    void* host = nullptr;
+    check_call(cudaMallocHost(&host, sizeof(ProjectionReport)), "pinned report");
+    const cudaError_t err = cudaEventCreateWithFlags(&r.copied, cudaEventDisableTiming);
+    if (err != cudaSuccess) cudaFreeHost(host);
+    check_call(err, "report event");
+    r.host = static_cast<ProjectionReport*>(host);
+  }
+  return r;
+}
+
 PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      int64_t capacity, int32_t* status, uint32_t* keys, uint32_t* keys_sorted,
-                      int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
-                      size_t temp_bytes, cudaStream_t stream) {
+                      int64_t capacity, ProjectionReport* report, uint32_t* keys,
+                      uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
+                      void* temp, size_t temp_bytes, cudaStream_t stream) {
+  ReportReadback* readback = nullptr;
+  if (capacity < 0) {  // queued first: the host waits for the projection, not the sort
+    readback = &report_readback();
+    check_call(cudaMemcpyAsync(readback->host, report, sizeof(ProjectionReport),
+                               cudaMemcpyDeviceToHost, stream),
+               "intersection count");
+    check_call(cudaEventRecord(readback->copied, stream), "intersection count");
+  }
   if (n > 0) {
     depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
                                                                         keys, ids);
@@ -193,16 +222,13 @@ PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touch
                                   offsets, n, stream);
     check_launch("prefix sum");
   }
-  int64_t* report = offsets + n;
-  report_kernel<<<1, 1, 0, stream>>>(n, offsets, capacity, status, report);
-  check_launch("intersection count");
-  if (capacity >= 0) return {-1, 0};  // the caller reads the report later, if at all
-  int64_t host[2] = {0, 0};
-  // To pageable memory: returns once the stream's work and the copy are done.
-  cudaMemcpyAsync(host, report, sizeof(host), cudaMemcpyDeviceToHost, stream);
-  cudaStreamSynchronize(stream);
-  check_launch("intersection count");
-  return {host[0], static_cast<int32_t>(host[1])};
+  if (readback == nullptr) {  // the caller reads the report later, if at all
+    overflow_kernel<<<1, 1, 0, stream>>>(capacity, report);
+    check_launch("intersection count");
+    return {-1, 0};
+  }
+  check_call(cudaEventSynchronize(readback->copied), "intersection count");
+  return {readback->host->intersections, readback->host->status};
 }
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {

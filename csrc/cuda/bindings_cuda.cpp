@@ -67,7 +67,7 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr viewmat,
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
-         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr status) {
+         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr report) {
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
@@ -78,7 +78,7 @@ void bind_cuda(py::module_& m) {
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
         cu::project_forward(g, appearance,
                             device_camera(viewmat, K, width, height, near_plane, far_plane), out,
-                            as<int32_t>(status), as_stream(stream));
+                            as<cu::ProjectionReport>(report), as_stream(stream));
       },
       nogil);
 
@@ -86,14 +86,14 @@ void bind_cuda(py::module_& m) {
   m.def(
       "presort_cuda",
       [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, int64_t capacity,
-         Ptr status, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
+         Ptr report, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
          size_t temp_bytes) {
         DeviceGuard guard(device);
         const cu::PresortReport r =
             cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched), capacity,
-                        as<int32_t>(status), as<uint32_t>(keys), as<uint32_t>(keys_sorted),
-                        as<int32_t>(ids), as<int32_t>(depth_order), as<int64_t>(offsets),
-                        as<void>(temp), temp_bytes, as_stream(stream));
+                        as<cu::ProjectionReport>(report), as<uint32_t>(keys),
+                        as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(depth_order),
+                        as<int64_t>(offsets), as<void>(temp), temp_bytes, as_stream(stream));
         return std::make_pair(r.n_isect, r.status);
       },
       nogil);

@@ -8,10 +8,10 @@
 
 namespace gs3lam::cuda {
 
-// Launch errors become C++ exceptions (RuntimeError in Python) with a hint for
-// the most common cause: a GPU the module was not compiled for.
-inline void check_launch(const char* what) {
-  const cudaError_t err = cudaGetLastError();
+// CUDA errors (of a runtime call, or of the last launch) become C++ exceptions
+// (RuntimeError in Python) with a hint for the most common cause: a GPU the
+// module was not compiled for.
+inline void check_call(cudaError_t err, const char* what) {
   if (err == cudaSuccess) return;
   std::string msg = std::string("gs3lam CUDA ") + what + " failed: " + cudaGetErrorString(err);
   if (err == cudaErrorNoKernelImageForDevice || err == cudaErrorUnsupportedPtxVersion)
@@ -20,6 +20,10 @@ inline void check_launch(const char* what) {
         "(pip install . in a checkout) so nvcc targets it, or list its compute capability in "
         "GS3LAM_CUDA_ARCHITECTURES.";
   throw std::runtime_error(msg);
+}
+
+inline void check_launch(const char* what) {
+  check_call(cudaGetLastError(), what);
 }
 
 inline int blocks_for(int64_t n, int threads) {

@@ -1,3 +1,5 @@
+#include <cub/block/block_reduce.cuh>
+
 #include "../core/bin.h"
 #include "../core/project.h"
 #include "check.cuh"
@@ -41,13 +43,23 @@ __device__ int32_t input_status(int64_t i, const GaussianInputs& g, const Appear
   return bad;
 }
 
-__global__ void project_forward_kernel(GaussianInputs g, AppearanceInputs appearance,
-                                       DeviceCamera dcam, ProjectOutputs out, int32_t* status) {
+__global__ void __launch_bounds__(kThreads)
+    project_forward_kernel(GaussianInputs g, AppearanceInputs appearance, DeviceCamera dcam,
+                           ProjectOutputs out, ProjectionReport* report) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   const int32_t bad = input_status(i, g, appearance, dcam);
-  if (bad) atomicOr(status, bad);  // rare: no contention in practice
-  if (i >= g.n) return;
-  project_one(g, load_camera(dcam), out, i);
+  if (bad) atomicOr(&report->status, bad);  // rare: no contention in practice
+  unsigned long long touched = 0;
+  if (i < g.n) {
+    project_one(g, load_camera(dcam), out, i);
+    touched = static_cast<unsigned long long>(out.tiles_touched[i]);
+  }
+  // The intersection count: one atomic per block.
+  using Sum = cub::BlockReduce<unsigned long long, kThreads>;
+  __shared__ typename Sum::TempStorage sum;
+  const unsigned long long block_total = Sum(sum).Sum(touched);
+  if (threadIdx.x == 0 && block_total != 0)
+    atomicAdd(reinterpret_cast<unsigned long long*>(&report->intersections), block_total);
 }
 
 // Per-Gaussian input gradients, and the pose gradient reduced in the block
@@ -75,12 +87,12 @@ __global__ void project_backward_kernel(GaussianInputs g, DeviceCamera dcam, con
 }  // namespace
 
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
-                     const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
+                     const DeviceCamera& cam, const ProjectOutputs& out, ProjectionReport* report,
                      cudaStream_t stream) {
-  cudaMemsetAsync(status, 0, sizeof(int32_t), stream);
+  cudaMemsetAsync(report, 0, sizeof(ProjectionReport), stream);
   // At least one block, so the camera is checked even for N = 0.
   const int blocks = g.n > 0 ? blocks_for(g.n, kThreads) : 1;
-  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, appearance, cam, out, status);
+  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, appearance, cam, out, report);
   check_launch("projection");
 }
 

@@ -29,28 +29,41 @@ struct AppearanceInputs {
   const float* background;  // [3]
 };
 
-// status: [1] InputStatus bits (core/stage_io.h), set, never cleared, by the kernel.
+// What the projection reports to binning, in one 16-byte block of device
+// memory that the host reads in one transfer: the InputStatus bits
+// (core/stage_io.h; set, never cleared, by the kernels) and the intersection
+// count (the sum of tiles_touched), summed in the kernel so that the host
+// need not wait for the depth sort to learn it.
+struct ProjectionReport {
+  int32_t status;
+  int32_t unused;
+  int64_t intersections;
+};
+static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
+
+// report: zeroed, then written by the kernel.
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
-                     const DeviceCamera& cam, const ProjectOutputs& out, int32_t* status,
+                     const DeviceCamera& cam, const ProjectOutputs& out, ProjectionReport* report,
                      cudaStream_t stream);
 
-// Up to the host sync: the Gaussians by depth (stable, so equal depths stay
-// in index order; culled ones last) into depth_order [N], and offsets [N + 2]:
-// the inclusive prefix sum of their tiles_touched in that order, then the
-// intersection count and the input status (status [1], from the projection),
-// which come to the host in one transfer and are returned. keys,
-// keys_sorted, ids: [N] scratch. temp: scratch of presort_temp_bytes(n) bytes.
-// capacity >= 0: no transfer and no sync (returns {-1, 0}); a count above the
-// capacity sets kIntersectionOverflow in status. -1: none.
+// The Gaussians by depth (stable, so equal depths stay in index order; culled
+// ones last) into depth_order [N], and offsets [N]: the inclusive prefix sum
+// of their tiles_touched in that order. keys, keys_sorted, ids: [N] scratch.
+// temp: scratch of presort_temp_bytes(n) bytes.
+// capacity -1: the projection's report comes to the host (the call's one
+// sync) and is returned; the copy is queued before the sort, so the host
+// waits for the projection only and sizes the binning's buffers while the
+// GPU sorts. capacity >= 0: no transfer and no sync (returns {-1, 0}); a
+// count above the capacity sets kIntersectionOverflow in the report.
 struct PresortReport {
   int64_t n_isect;
   int32_t status;
 };
 size_t presort_temp_bytes(int64_t n);
 PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      int64_t capacity, int32_t* status, uint32_t* keys, uint32_t* keys_sorted,
-                      int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
-                      size_t temp_bytes, cudaStream_t stream);
+                      int64_t capacity, ProjectionReport* report, uint32_t* keys,
+                      uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
+                      void* temp, size_t temp_bytes, cudaStream_t stream);
 
 // What decides the tiles of a Gaussian (core/bin.h footprint).
 struct FootprintInputs {
@@ -67,7 +80,7 @@ struct FootprintInputs {
 // BlendInputs::entry_keys), and tile_starts [n_tiles + 1]. keys: [n_isect]
 // scratch. temp: scratch of tile_sort_temp_bytes() bytes.
 // device_count: null when n_isect is the intersection count; else n_isect is a
-// capacity and *device_count (offsets[n]) the count, on the device: the
+// capacity and *device_count (the projection's report) the count, on the device: the
 // entries past it are unused, those past the capacity dropped.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,

@@ -34,9 +34,10 @@ class Projection:
     radii: torch.Tensor  # [N] int32, 0 = culled
     tiles_touched: torch.Tensor  # [N] int64, tiles the footprint touches (core/bin.h)
     opacities: torch.Tensor  # [N] the input opacities the footprints were cut with
-    # CUDA only: [1] int32 of INPUT_STATUS_ERRORS bits, written by the projection
-    # kernel and read with the intersection count.
-    input_status: torch.Tensor | None = None
+    # CUDA only: [2] int64, the projection's report (csrc/cuda/stages.h
+    # ProjectionReport): the INPUT_STATUS_ERRORS bits in the low word of [0], the
+    # intersection count in [1]; read by binning in one transfer (or left on the device).
+    report: torch.Tensor | None = None
     # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
     # binning need not walk the footprints again.
     tile_sets: torch.Tensor | None = None
@@ -116,7 +117,7 @@ def project(
         radii=torch.empty(n, dtype=torch.int32, **kw),
         tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
         opacities=opacities,
-        input_status=torch.empty(1, dtype=torch.int32, **kw) if means.is_cuda else None,
+        report=torch.empty(2, dtype=torch.int64, **kw) if means.is_cuda else None,
         tile_sets=None if means.is_cuda else torch.empty(n, 2, dtype=torch.int64),
     )
     if means.is_cuda:
@@ -131,7 +132,7 @@ def project(
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
         _ptr(out.tiles_touched),
     )  # fmt: skip
-    args = (*args, _ptr(out.input_status) if means.is_cuda else _ptr(out.tile_sets))
+    args = (*args, _ptr(out.report) if means.is_cuda else _ptr(out.tile_sets))
     _launch("project_forward", means, *args)
     return out
 
@@ -205,22 +206,23 @@ def raise_for_input_status(status: int) -> None:
 def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> TileBins:
     """Depth sort, prefix sum, tile entries, tile sort and tile ranges on the GPU.
 
-    The intersection count and the input status come back in one transfer:
-    the only host sync of a forward call. The depth sort runs before it. With a
-    capacity there is no transfer: both stay on the device (offsets[n], the status).
+    The intersection count and the input status, which the projection summed, come
+    back in one transfer: the only host sync of a forward call, queued before the
+    depth sort so that the buffers below are made while the GPU sorts. With a
+    capacity there is no transfer: both stay on the device (the projection's report).
     """
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
     stream = torch.cuda.current_stream(dev).cuda_stream
     depth_keys = torch.empty(2, n, dtype=torch.int32, device=dev)  # uint32 bits
     depth_ids = torch.empty(2, n, dtype=torch.int32, device=dev)  # iota, then the depth order
-    offsets = torch.empty(n + 2, dtype=torch.int64, device=dev)  # + count and status
+    offsets = torch.empty(n, dtype=torch.int64, device=dev)
     temp = torch.empty(max(1, c.presort_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
     keys_in, keys_out = _halves(depth_keys)
     ids_in, depth_order = _halves(depth_ids)
     n_isect, status = c.presort_cuda(
         dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched),
-        -1 if capacity is None else capacity, _ptr(proj.input_status), keys_in, keys_out,
+        -1 if capacity is None else capacity, _ptr(proj.report), keys_in, keys_out,
         ids_in, depth_order, _ptr(offsets), _ptr(temp), temp.numel(),
     )  # fmt: skip
     device_count = 0
@@ -228,7 +230,8 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
         raise_for_input_status(status)
         intersections, status = n_isect, 0
     else:
-        n_isect, intersections, status = capacity, offsets[n], proj.input_status.view(())
+        n_isect, intersections = capacity, proj.report[1]
+        status = proj.report.view(torch.int32)[0]  # the low word (little-endian)
         device_count = intersections.data_ptr()
     sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
     # Tile keys (uint32 bits): tile id and the warps the entry reaches.
