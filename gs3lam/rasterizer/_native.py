@@ -20,6 +20,27 @@ def native() -> ModuleType:
     return _C
 
 
+@functools.cache
+def _raw_stream_getter():
+    import torch
+
+    return getattr(torch._C, "_cuda_getCurrentRawStream", None)
+
+
+def cuda_stream(device) -> int:
+    """torch's current stream on a CUDA device, as the handle the native launches take.
+
+    The private one-call form, which torch's own generated code uses, skips building a
+    torch.cuda.Stream (most of a launch's Python cost); the public form where it is missing.
+    """
+    raw = _raw_stream_getter()
+    if raw is not None:
+        return raw(device.index)
+    import torch
+
+    return torch.cuda.current_stream(device).cuda_stream
+
+
 def backends() -> list[str]:
     """Backends the native module was built with, e.g. ``['cpu']`` or ``['cpu', 'cuda']``."""
     return list(native().backends())

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
-from gs3lam.rasterizer._native import native
+from gs3lam.rasterizer._native import cuda_stream, native
 
 
 @dataclass(frozen=True)
@@ -78,12 +78,16 @@ def _ptr(t: torch.Tensor | None) -> int:
     return 0 if t is None or t.numel() == 0 else t.data_ptr()
 
 
-def _halves(t: torch.Tensor) -> tuple[int, int]:
-    """Data pointers of t[0] and t[1] of a contiguous [2, n] tensor (cheaper than indexing)."""
+def _aligned(nbytes: int) -> int:
+    return -(-nbytes // 256) * 256
+
+
+def _rows(t: torch.Tensor) -> list[int]:
+    """Data pointers of the rows of a contiguous 2-D tensor (cheaper than indexing)."""
     if t.numel() == 0:
-        return 0, 0
-    p = t.data_ptr()
-    return p, p + t.stride(0) * t.element_size()
+        return [0] * t.shape[0]
+    p, step = t.data_ptr(), t.stride(0) * t.element_size()
+    return [p + step * i for i in range(t.shape[0])]
 
 
 def _threads() -> int:
@@ -94,7 +98,7 @@ def _launch(stage: str, like: torch.Tensor, *args: object) -> object:
     """Calls ``<stage>_cuda(device, stream, *args)`` or ``<stage>_cpu(*args, threads)``."""
     if like.device.type == "cuda":
         fn = getattr(native(), stage + "_cuda")
-        return fn(like.device.index, torch.cuda.current_stream(like.device).cuda_stream, *args)
+        return fn(like.device.index, cuda_stream(like.device), *args)
     return getattr(native(), stage + "_cpu")(*args, _threads())
 
 
@@ -213,17 +217,21 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     """
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
-    stream = torch.cuda.current_stream(dev).cuda_stream
-    depth_keys = torch.empty(2, n, dtype=torch.int32, device=dev)  # uint32 bits
-    depth_ids = torch.empty(2, n, dtype=torch.int32, device=dev)  # iota, then the depth order
-    offsets = torch.empty(n, dtype=torch.int64, device=dev)
-    temp = torch.empty(max(1, c.presort_temp_bytes_cuda(n)), dtype=torch.uint8, device=dev)
-    keys_in, keys_out = _halves(depth_keys)
-    ids_in, depth_order = _halves(depth_ids)
+    stream = cuda_stream(dev)
+    # The depth sort's scratch in one allocation: keys (uint32 bits) in and out, ids
+    # (iota, then the depth order) in and out, then the prefix sums and CUB's temporary
+    # storage, each 256-byte aligned (as CUB wants its storage).
+    offsets_at = _aligned(16 * n)
+    temp_at = _aligned(offsets_at + 8 * n)
+    temp_bytes = max(1, c.presort_temp_bytes_cuda(n))
+    scratch = torch.empty(temp_at + temp_bytes, dtype=torch.uint8, device=dev)
+    keys_in = scratch.data_ptr()
+    keys_out, ids_in, depth_order = keys_in + 4 * n, keys_in + 8 * n, keys_in + 12 * n
+    offsets, temp = keys_in + offsets_at, keys_in + temp_at
     n_isect, status = c.presort_cuda(
         dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched),
         -1 if capacity is None else capacity, _ptr(proj.report), keys_in, keys_out,
-        ids_in, depth_order, _ptr(offsets), _ptr(temp), temp.numel(),
+        ids_in, depth_order, offsets, temp, temp_bytes,
     )  # fmt: skip
     device_count = 0
     if capacity is None:
@@ -234,22 +242,24 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
         status = proj.report.view(torch.int32)[0]  # the low word (little-endian)
         device_count = intersections.data_ptr()
     sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
-    # Tile keys (uint32 bits): tile id and the warps the entry reaches.
-    keys = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
-    ids = torch.empty(2, n_isect, dtype=torch.int32, device=dev)
-    if sort_temp_bytes > temp.numel():
-        temp = torch.empty(sort_temp_bytes, dtype=torch.uint8, device=dev)
+    # The tile entries: keys (uint32 bits: tile id and the warps the entry reaches) in and
+    # out, then ids in and out.
+    entries = torch.empty(4, n_isect, dtype=torch.int32, device=dev)
+    more_temp = None  # held until the launch: the tile sort's, where the depth sort's is short
+    if sort_temp_bytes > temp_bytes:
+        more_temp = torch.empty(sort_temp_bytes, dtype=torch.uint8, device=dev)
+        temp = more_temp.data_ptr()
     tiles = num_tiles(cam.width, cam.height)
     starts = torch.empty(tiles + 1, dtype=torch.int64, device=dev)
     order = torch.empty(tiles, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), depth_order, _ptr(offsets), cam.width, cam.height,
-        n_isect, device_count, *_halves(keys), *_halves(ids), _ptr(temp), sort_temp_bytes,
+        _ptr(proj.depths), _ptr(proj.radii), depth_order, offsets, cam.width, cam.height,
+        n_isect, device_count, *_rows(entries), temp, sort_temp_bytes,
         _ptr(starts), _ptr(order),
     )  # fmt: skip
-    return TileBins(sorted_ids=ids[1], tile_starts=starts, intersections=intersections,
-                    status=status, tile_order=order, entry_keys=keys[1])  # fmt: skip
+    return TileBins(sorted_ids=entries[3], tile_starts=starts, intersections=intersections,
+                    status=status, tile_order=order, entry_keys=entries[1])  # fmt: skip
 
 
 def blend(

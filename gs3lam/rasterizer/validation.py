@@ -222,6 +222,22 @@ def check_capacity(max_intersections: object) -> int | None:
     return value
 
 
+_BLACK: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+
+
+def _black(like: torch.Tensor) -> torch.Tensor:
+    """The background of calls given none, made once per device and dtype (nothing writes
+    it), so that such a call launches no fill. Not kept when made during a CUDA graph
+    capture, where the fill is only recorded."""
+    key = (like.device, like.dtype)
+    black = _BLACK.get(key)
+    if black is None:
+        black = like.new_zeros(3)
+        if not (like.is_cuda and torch.cuda.is_current_stream_capturing()):
+            _BLACK[key] = black
+    return black
+
+
 def check_inputs(
     means, quats, scales, opacities, colors, viewmat, K, width, height, features, background,
     near, far, means_dtypes: Sequence[torch.dtype] = (torch.float32,), check_values: bool = True,
@@ -244,7 +260,7 @@ def check_inputs(
     colors = check_tensor("colors", colors, (n, 3), **kw)
     features = check_tensor("features", means.new_zeros(n, 0) if features is None else features,
                             (n, None), **kw)  # fmt: skip
-    background = check_tensor("background", means.new_zeros(3) if background is None
+    background = check_tensor("background", _black(means) if background is None
                               else background, (3,), **kw)  # fmt: skip
     viewmat = check_tensor("viewmat", viewmat, (4, 4), **kw)
     K = check_tensor("K", K, (3, 3), **kw)

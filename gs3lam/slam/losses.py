@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch.autograd.function import once_differentiable
 
-from gs3lam.rasterizer._native import backends, native
+from gs3lam.rasterizer._native import backends, cuda_stream, native
 
 
 @functools.lru_cache(maxsize=8)
@@ -150,8 +150,8 @@ class _NativeSsim(torch.autograd.Function):
         if device.type == "cuda":
             sums = torch.empty(native().ssim_blocks_cuda(h, w, c), device=device,
                                dtype=torch.float32)  # fmt: skip
-            native().ssim_forward_cuda(device.index, _stream(device), *args, partials.data_ptr(),
-                                       sums.data_ptr())  # fmt: skip
+            native().ssim_forward_cuda(device.index, cuda_stream(device), *args,
+                                       partials.data_ptr(), sums.data_ptr())  # fmt: skip
             value = (sums.sum(dtype=torch.float64) / (h * w * c)).to(torch.float32)
         else:
             scratch = torch.empty(3 * c, h, w, dtype=torch.float32)
@@ -172,16 +172,13 @@ class _NativeSsim(torch.autograd.Function):
         args = (h, w, c, a.data_ptr(), twice_b.data_ptr(), taps.data_ptr(), ctx.radius,
                 partials.data_ptr(), upstream.data_ptr())  # fmt: skip
         if a.is_cuda:
-            native().ssim_backward_cuda(a.device.index, _stream(a.device), *args, out.data_ptr())
+            native().ssim_backward_cuda(a.device.index, cuda_stream(a.device), *args,
+                                        out.data_ptr())  # fmt: skip
         else:
             scratch = torch.empty_like(partials)
             native().ssim_backward_cpu(*args, scratch.data_ptr(), out.data_ptr(),
                                        torch.get_num_threads())  # fmt: skip
         return out, None
-
-
-def _stream(device: torch.device) -> int:
-    return torch.cuda.current_stream(device).cuda_stream
 
 
 LEFT_OUT = -100  # F.cross_entropy's default ignore_index: a pixel without a semantic loss
@@ -263,7 +260,7 @@ class FusedDecoderCrossEntropy(torch.autograd.Function):
         lse = torch.empty_like(ce)
         k, n = w.shape
         native().decoder_ce_forward_cuda(
-            f.device.index, _stream(f.device), t.numel(), n, k, f.data_ptr(), w.data_ptr(),
+            f.device.index, cuda_stream(f.device), t.numel(), n, k, f.data_ptr(), w.data_ptr(),
             b.data_ptr(), t.data_ptr(), ce.data_ptr(), lse.data_ptr(),
         )  # fmt: skip
         ctx.save_for_backward(f, w, b, t, lse)
@@ -282,7 +279,7 @@ class FusedDecoderCrossEntropy(torch.autograd.Function):
                                 dtype=torch.float32)  # fmt: skip
         d_weight, d_bias = d_decoder.split([k * n, k]) if wanted else (None, None)
         native().decoder_ce_backward_cuda(
-            f.device.index, _stream(f.device), t.numel(), n, k, f.data_ptr(), w.data_ptr(),
+            f.device.index, cuda_stream(f.device), t.numel(), n, k, f.data_ptr(), w.data_ptr(),
             b.data_ptr(), t.data_ptr(), lse.data_ptr(), upstream.data_ptr(),
             d_features.data_ptr(), 0 if d_weight is None else d_weight.data_ptr(),
             0 if d_bias is None else d_bias.data_ptr(),

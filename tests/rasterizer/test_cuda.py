@@ -14,7 +14,8 @@ import pytest
 import torch
 
 import gs3lam
-from gs3lam.rasterizer._native import backends
+from gs3lam.rasterizer import validation
+from gs3lam.rasterizer._native import backends, cuda_stream
 from gs3lam.rasterizer.api import RasterOutput
 
 from .cases import CASES, MAX_RISKY_FRACTION, prepared
@@ -251,6 +252,27 @@ def test_non_default_stream():
         )  # fmt: skip
     stream.synchronize()
     assert torch.equal(out.color.cpu(), ref.color)
+
+
+def test_launches_take_torchs_current_stream():
+    dev = torch.device("cuda", torch.cuda.current_device())
+    assert cuda_stream(dev) == torch.cuda.current_stream(dev).cuda_stream
+    side = torch.cuda.Stream()
+    with torch.cuda.stream(side):
+        assert cuda_stream(dev) == side.cuda_stream != torch.cuda.default_stream(dev).cuda_stream
+
+
+def test_a_black_background_made_in_a_graph_capture_is_not_kept():
+    means = torch.zeros(1, 3, device="cuda")
+    validation._BLACK.clear()
+    graph, side = torch.cuda.CUDAGraph(), torch.cuda.Stream()
+    with torch.cuda.stream(side):
+        graph.capture_begin()
+        validation._black(means)  # its zero fill is only recorded
+        graph.capture_end()
+    assert not validation._BLACK
+    black = validation._black(means)
+    assert torch.equal(black.cpu(), torch.zeros(3)) and validation._black(means) is black
 
 
 @pytest.mark.skipif(torch.cuda.device_count() < 2, reason="needs two GPUs")

@@ -46,6 +46,15 @@ def good_args() -> dict:
     }
 
 
+@pytest.mark.parametrize("renderer", [gs3lam.rasterize, rasterize_reference])
+def test_no_background_is_black(renderer):
+    args = good_args()
+    black = renderer(**{**args, "background": torch.zeros(3)}).color
+    args.pop("background")
+    for _ in range(2):  # the second call takes the kept black tensor
+        assert torch.equal(renderer(**args).color, black)
+
+
 def expect_error(argname: str, fn=gs3lam.rasterize, exc=ValueError, **changes):
     args = good_args()
     args.update(changes)
