@@ -31,7 +31,7 @@ def cuda_stream(device) -> int:
     """torch's current stream on a CUDA device, as the handle the native launches take.
 
     The private one-call form, which torch's own generated code uses, skips building a
-    torch.cuda.Stream (most of a launch's Python cost); the public form where it is missing.
+    torch.cuda.Stream object at every launch; the public form where a torch lacks it.
     """
     raw = _raw_stream_getter()
     if raw is not None:
