@@ -113,8 +113,17 @@ def main() -> None:
         res["host ms per forward call, no sync"] = 1e3 * (time.perf_counter() - t) / a.iters
         if cuda:
             torch.cuda.synchronize()
+    fwd_bwd = forward_backward(kw)
+    _, res["rasterize() forward+backward"] = timed(fwd_bwd)
+    # Calls queued back to back without a sync: the host's pace, or the GPU's if slower.
+    t = time.perf_counter()
+    for _ in range(a.iters):
+        fwd_bwd(max_intersections=count)
+    if cuda:
+        torch.cuda.synchronize()
+    res["ms per forward+backward call, no sync"] = 1e3 * (time.perf_counter() - t) / a.iters
     if a.kernels and cuda:
-        print_kernel_table(kw, a.iters)
+        print_kernel_table(fwd_bwd, a.iters)
     if a.host:
         print_host_tables(kw, a.iters, cuda)
     res["intersections"] = int(bins.sorted_ids.numel())
@@ -126,27 +135,38 @@ def main() -> None:
     Path(a.json).write_text(json.dumps(res, indent=2))
 
 
-def print_kernel_table(kw: dict, iters: int) -> None:
+def forward_backward(kw: dict):
+    """A forward+backward call as `gs3lam-bench raster` times it: gradients to every
+    differentiable input (reset before each call), loss = sum of mean |output|."""
+    import gs3lam
+    from gs3lam.bench.timing import DIFFERENTIABLE_INPUTS, l1_of_outputs
+
+    leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in DIFFERENTIABLE_INPUTS}
+    inputs = {**kw, **leaves}
+
+    def step(**extra):
+        for leaf in leaves.values():
+            leaf.grad = None
+        l1_of_outputs(gs3lam.rasterize(**inputs, **extra)).backward()
+
+    return step
+
+
+def print_kernel_table(fwd_bwd, iters: int) -> None:
     """Per-kernel device time of `iters` forward+backward calls (CUPTI sees our kernels too)."""
     from torch.profiler import ProfilerActivity, profile
 
-    import gs3lam
-
-    leaves = {k: v.detach().requires_grad_(True) if torch.is_tensor(v) and v.is_floating_point()
-              and k not in ("K",) else v for k, v in kw.items()}  # fmt: skip
-
-    def step():
-        out = gs3lam.rasterize(**leaves)
-        loss = sum(t.abs().mean() for t in (out.color, out.features, out.depth, out.alpha))
-        loss.backward()
-
-    step()
+    fwd_bwd()
     torch.cuda.synchronize()
     with profile(activities=[ProfilerActivity.CPU, ProfilerActivity.CUDA]) as prof:
         for _ in range(iters):
-            step()
+            fwd_bwd()
         torch.cuda.synchronize()
     print(prof.key_averages().table(sort_by="cuda_time_total", row_limit=25))
+    print(
+        f"{iters} calls: their 'Self CUDA time total' / {iters} is one call's GPU time, to set "
+        "beside 'ms per forward+backward call, no sync' (the larger sets the pace)"
+    )
 
 
 def print_host_tables(kw: dict, iters: int, cuda: bool) -> None:
