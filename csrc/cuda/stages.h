@@ -80,8 +80,8 @@ struct FootprintInputs {
 // BlendInputs::entry_keys), and tile_starts [n_tiles + 1]. keys: [n_isect]
 // scratch. temp: scratch of tile_sort_temp_bytes() bytes.
 // device_count: null when n_isect is the intersection count; else n_isect is a
-// capacity and *device_count (the projection's report) the count, on the device: the
-// entries past it are unused, those past the capacity dropped.
+// capacity and *device_count the count (ProjectionReport::intersections, on the
+// device): the entries past it are unused, those past the capacity dropped.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
 void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
                  const int64_t* offsets, int width, int height, int64_t n_isect,
