@@ -36,6 +36,7 @@ def main() -> None:
     a = p.parse_args()
     import gs3lam
     from gs3lam.bench.boxroom import make_boxroom
+    from gs3lam.bench.timing import forward_backward_call
     from gs3lam.rasterizer import stages
 
     w, h = (int(v) for v in a.res.split("x"))
@@ -66,6 +67,16 @@ def main() -> None:
             if i >= 3:
                 times.append(ms)
         return out, sorted(times)[len(times) // 2]
+
+    def queued_ms(fn, until_done=False):
+        """ms per call of `iters` calls queued back to back (until the GPU is done, or
+        until the host is)."""
+        t = time.perf_counter()
+        for _ in range(a.iters):
+            fn()
+        if until_done and cuda:
+            torch.cuda.synchronize()
+        return 1e3 * (time.perf_counter() - t) / a.iters
 
     res = {}
     proj, res["project"] = timed(
@@ -100,28 +111,21 @@ def main() -> None:
     with torch.no_grad():
         _, res["rasterize() forward"] = timed(lambda: gs3lam.rasterize(**kw))
         # Host time of one call with the GPU already busy: what Python costs.
-        t = time.perf_counter()
-        for _ in range(a.iters):
-            gs3lam.rasterize(**kw)
-        res["host ms per forward call (incl. sync)"] = 1e3 * (time.perf_counter() - t) / a.iters
+        res["host ms per forward call (incl. sync)"] = queued_ms(lambda: gs3lam.rasterize(**kw))
         _, res["rasterize() forward, no sync"] = timed(
             lambda: gs3lam.rasterize(**kw, max_intersections=count)
         )
-        t = time.perf_counter()
-        for _ in range(a.iters):
-            gs3lam.rasterize(**kw, max_intersections=count)
-        res["host ms per forward call, no sync"] = 1e3 * (time.perf_counter() - t) / a.iters
+        res["host ms per forward call, no sync"] = queued_ms(
+            lambda: gs3lam.rasterize(**kw, max_intersections=count)
+        )
         if cuda:
             torch.cuda.synchronize()
-    fwd_bwd = forward_backward(kw)
+    fwd_bwd = forward_backward_call(gs3lam.rasterize, kw)
     _, res["rasterize() forward+backward"] = timed(fwd_bwd)
     # Calls queued back to back without a sync: the host's pace, or the GPU's if slower.
-    t = time.perf_counter()
-    for _ in range(a.iters):
-        fwd_bwd(max_intersections=count)
-    if cuda:
-        torch.cuda.synchronize()
-    res["ms per forward+backward call, no sync"] = 1e3 * (time.perf_counter() - t) / a.iters
+    res["ms per forward+backward call, no sync"] = queued_ms(
+        lambda: fwd_bwd(max_intersections=count), until_done=True
+    )
     if a.kernels and cuda:
         print_kernel_table(fwd_bwd, a.iters)
     if a.host:
@@ -133,23 +137,6 @@ def main() -> None:
         print(f"{k:42s} {v:10.3f}" if isinstance(v, float) else f"{k:42s} {v:10d}")
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=2))
-
-
-def forward_backward(kw: dict):
-    """A forward+backward call as `gs3lam-bench raster` times it: gradients to every
-    differentiable input (reset before each call), loss = sum of mean |output|."""
-    import gs3lam
-    from gs3lam.bench.timing import DIFFERENTIABLE_INPUTS, l1_of_outputs
-
-    leaves = {k: kw[k].detach().clone().requires_grad_(True) for k in DIFFERENTIABLE_INPUTS}
-    inputs = {**kw, **leaves}
-
-    def step(**extra):
-        for leaf in leaves.values():
-            leaf.grad = None
-        l1_of_outputs(gs3lam.rasterize(**inputs, **extra)).backward()
-
-    return step
 
 
 def print_kernel_table(fwd_bwd, iters: int) -> None:

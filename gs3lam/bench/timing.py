@@ -125,16 +125,7 @@ def time_rasterize(
         with torch.no_grad():
             rasterize_fn(**inputs)
 
-    leaves = {
-        name: inputs[name].detach().clone().requires_grad_(True) for name in DIFFERENTIABLE_INPUTS
-    }
-    grad_inputs = {**inputs, **leaves}
-
-    def forward_backward() -> None:
-        for leaf in leaves.values():
-            leaf.grad = None
-        l1_of_outputs(rasterize_fn(**grad_inputs)).backward()
-
+    forward_backward = forward_backward_call(rasterize_fn, inputs)
     forward_stats, forward_peak = _timed_with_peak_memory(forward, warmup, iters, device)
     backward_stats, backward_peak = _timed_with_peak_memory(forward_backward, warmup, iters, device)
     return RasterizeTiming(
@@ -143,6 +134,25 @@ def time_rasterize(
         peak_memory_forward_bytes=forward_peak,
         peak_memory_forward_backward_bytes=backward_peak,
     )
+
+
+def forward_backward_call(
+    rasterize_fn: Callable[..., Any], inputs: dict[str, Any]
+) -> Callable[..., None]:
+    """The timed forward+backward: every differentiable input a leaf that requires grad
+    (its gradient reset before each call), loss = l1_of_outputs, then backward. Keyword
+    arguments of a call (e.g. max_intersections) go to rasterize_fn."""
+    leaves = {
+        name: inputs[name].detach().clone().requires_grad_(True) for name in DIFFERENTIABLE_INPUTS
+    }
+    grad_inputs = {**inputs, **leaves}
+
+    def forward_backward(**extra: Any) -> None:
+        for leaf in leaves.values():
+            leaf.grad = None
+        l1_of_outputs(rasterize_fn(**grad_inputs, **extra)).backward()
+
+    return forward_backward
 
 
 def l1_of_outputs(output: Any) -> torch.Tensor:
