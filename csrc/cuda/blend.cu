@@ -91,9 +91,16 @@ __global__ void __launch_bounds__(kBlockPixels)
     out.n_contrib[p] = last;
   }
   float* f = out.features + static_cast<int64_t>(in.n_features) * p + f_offset;
+  if (whole_vectors<NC>(out.features, in.n_features, f_offset, f_count)) {
 #pragma unroll
-  for (int c = 0; c < NC; ++c)
-    if (c < f_count) f[c] = acc[4 + c];
+    for (int q = 0; q < NC / 4; ++q)
+      reinterpret_cast<float4*>(f)[q] =
+          make_float4(acc[4 + 4 * q], acc[5 + 4 * q], acc[6 + 4 * q], acc[7 + 4 * q]);
+  } else {
+#pragma unroll
+    for (int c = 0; c < NC; ++c)
+      if (c < f_count) f[c] = acc[4 + c];
+  }
 }
 
 }  // namespace

@@ -80,8 +80,19 @@ __global__ void __launch_bounds__(kBlockPixels)
                                       g[2] * in.background[2]);
     }
     const float* gf = up.features + static_cast<int64_t>(in.n_features) * p + f_offset;
+    if (whole_vectors<NC>(up.features, in.n_features, f_offset, f_count)) {
 #pragma unroll
-    for (int c = 0; c < NC; ++c) g[4 + c] = c < f_count ? gf[c] : 0.0f;
+      for (int q = 0; q < NC / 4; ++q) {
+        const float4 v = reinterpret_cast<const float4*>(gf)[q];
+        g[4 + 4 * q] = v.x;
+        g[5 + 4 * q] = v.y;
+        g[6 + 4 * q] = v.z;
+        g[7 + 4 * q] = v.w;
+      }
+    } else {
+#pragma unroll
+      for (int c = 0; c < NC; ++c) g[4 + c] = c < f_count ? gf[c] : 0.0f;
+    }
   }
   if (want_color) {
     for (int c = 0; c < 3; ++c) {

@@ -61,6 +61,16 @@ __device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
   return p;
 }
 
+// Whether a pass's NC features in each row of `rows` ([*, n] floats, from column
+// f_offset) are NC / 4 aligned 16-byte vectors. They then move in 128-bit loads and
+// stores: a warp's lanes access different rows, so each access touches a sector per
+// lane, and a 128-bit one moves four floats for it. Uniform across the grid.
+template <int NC>
+__device__ __forceinline__ bool whole_vectors(const float* rows, int n, int f_offset, int f_count) {
+  return NC > 0 && f_count == NC && n % 4 == 0 && f_offset % 4 == 0 &&
+         reinterpret_cast<uintptr_t>(rows) % 16 == 0;
+}
+
 // Thread t stages entry `first + t` of the tile list (t < count); features
 // [f_offset, f_offset + f_count) of the current pass, zero-padded to NC.
 // Returns the warps the entry reaches (its key's low bits, see warps_reached;
@@ -76,12 +86,19 @@ __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g + f_offset;
   b.ch[t][0] =
       make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2], in.depths[g]);
-  // Four features per store, so that few loaded values are live at once.
+  if (whole_vectors<NC>(in.features, in.n_features, f_offset, f_count)) {
+    const float4* f4 = reinterpret_cast<const float4*>(f);
 #pragma unroll
-  for (int q = 1; q < Batch<NC, Size>::kVecs; ++q) {
-    const int c = 4 * (q - 1);
-    b.ch[t][q] = make_float4(c < f_count ? f[c] : 0.0f, c + 1 < f_count ? f[c + 1] : 0.0f,
-                             c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
+    for (int q = 1; q < Batch<NC, Size>::kVecs; ++q) b.ch[t][q] = f4[q - 1];
+  } else {
+    // Four features per store, so that few loaded values are live at once.
+#pragma unroll
+    for (int q = 1; q < Batch<NC, Size>::kVecs; ++q) {
+      const int c = 4 * (q - 1);
+      b.ch[t][q] =
+          make_float4(c < f_count ? f[c] : 0.0f, c + 1 < f_count ? f[c + 1] : 0.0f,
+                      c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
+    }
   }
   return in.entry_keys != nullptr ? in.entry_keys[entry] & kReachMask : kReachMask;
 }

@@ -239,6 +239,50 @@ def test_warp_tags_change_no_pixel(which):
         assert rel_l2(getattr(grads[0], k), getattr(grads[1], k)) <= 1e-5, k
 
 
+def _one_float_off(t: torch.Tensor) -> torch.Tensor:
+    """A contiguous copy of t whose data starts 4 bytes past a 16-byte boundary."""
+    storage = torch.empty(t.numel() + 4, dtype=t.dtype, device=t.device)
+    off = storage[1 : 1 + t.numel()].view(t.shape)
+    off.copy_(t)
+    assert off.data_ptr() % 16 != 0 and off.is_contiguous()
+    return off
+
+
+@pytest.mark.parametrize("c", [16, 12])
+def test_feature_rows_off_16_bytes_blend_the_same(c):
+    """Feature rows of whole 16-byte vectors move in 128-bit loads and stores, others one
+    float at a time (blend_common.cuh whole_vectors): features and their upstream gradient
+    one float off 16-byte alignment give the same outputs to the bit and the same gradients
+    to the atomics' noise. C = 12 (a padded pass) takes the scalar path either way."""
+    from gs3lam.rasterizer import stages
+
+    scene = with_features(random_scene(3000, seed=8, isotropic=False, width=203, height=117), c)
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    runs = []
+    for features in (s["features"], _one_float_off(s["features"])):
+        appearance = (s["colors"], features, s["background"])
+        proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam, appearance)
+        bins = stages.bin_gaussians(proj, cam)
+        out = stages.blend(proj, bins, s["opacities"], *appearance, cam)
+        runs.append((proj, bins, appearance, out))
+    a, b = runs[0][3], runs[1][3]
+    for k in ("color", "features", "depth", "transmittance", "n_contrib"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+    g = torch.Generator(device="cuda").manual_seed(1)
+    outputs = (a.color, a.features, a.depth, a.transmittance)
+    ups = [torch.randn(t.shape, generator=g, device="cuda") for t in outputs]
+    grads = []
+    for (proj, bins, appearance, out), up_features in zip(runs, (ups[1], _one_float_off(ups[1]))):
+        upstream = (ups[0], up_features, ups[2], ups[3])
+        blended = (out.transmittance, out.n_contrib, None)
+        grads.append(
+            stages.blend_backward(proj, bins, s["opacities"], *appearance, *blended, *upstream, cam)
+        )
+    for k in ("means2d", "conics", "depths", "opacities", "colors", "features", "background"):
+        assert rel_l2(getattr(grads[0], k), getattr(grads[1], k)) <= 1e-5, k
+
+
 def test_non_default_stream():
     scene = random_scene(400, seed=3, isotropic=False)
     ref = render(scene, cuda_native)
