@@ -6,9 +6,12 @@
 #   bash benchmarks/cuda_report.sh            # raster slam fps (the default stages)
 #   bash benchmarks/cuda_report.sh peers      # install and compile peer wheels (minutes)
 #   bash benchmarks/cuda_report.sh raster     # again, now with the peers
+#   bash benchmarks/cuda_report.sh ncu        # Nsight Compute on the blend kernels
 #
 # Stages: build (implied by the others), peers (pip-installs .device/bench/whl/*.whl and
-# compiles gsplat's CUDA code on a tiny call: minutes), raster, slam, fps.
+# compiles gsplat's CUDA code on a tiny call: minutes), raster, slam, fps, ncu (the blend
+# forward and backward of the box room at 300k and 3M Gaussians, one launch each, with the
+# detailed sections and warp stalls; where ncu is on the PATH).
 # Optional inputs, in the git-ignored folder .device/bench/ of the checkout:
 #   whl/*.whl               peer wheels, e.g. gsplat-1.5.3-py3-none-any.whl
 #   data/replica-office0/   the Replica office0 test data (4 frames, 1200x680)
@@ -74,6 +77,21 @@ if wants raster; then
   step raster 300 "${BENCH[@]}" raster --device cuda --json "$RESULTS/raster.json"
   step raster_aniso 150 "${BENCH[@]}" raster --device cuda --scales aniso --n 1000000 \
     --json "$RESULTS/raster_aniso.json"
+fi
+
+if wants ncu; then
+  if command -v ncu >/dev/null; then
+    for n in 300000 3000000; do
+      for kernel in blend_forward blend_backward; do
+        step "ncu_${kernel}_$n" 120 ncu --clock-control none --set detailed \
+          --section WarpStateStats --section SchedulerStats --kernel-name "regex:$kernel" \
+          --launch-count 1 "${BENCH[@]}" raster --device cuda --n $n --warmup 1 --iters 1 \
+          --peers --no-chart --json "$RESULTS/ncu_raster.json"
+      done
+    done
+  else
+    echo "== ncu: not on the PATH, skipped" | tee -a "$SUMMARY"
+  fi
 fi
 
 REPLICA=$INPUTS/data/replica-office0/office0
