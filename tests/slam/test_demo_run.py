@@ -18,8 +18,8 @@ from gs3lam.slam.system import Slam
 
 from .helpers import CPU, demo_config, demo_scene
 
-# The demo config with iterations enough for tracking to converge at 96x72 (the packaged
-# 20 tracking iterations are too few for the first frames: frame 1 ends ~2 cm off).
+# The demo config with iteration counts set for this short test (10 frames at 96x72): a
+# shorter first-frame fit and mapping, more tracking iterations.
 RUN_OVERRIDES = (
     "mapping.first_frame_iterations=300",
     "tracking.iterations=60",
@@ -31,9 +31,9 @@ RUN_OVERRIDES = (
 def test_slow_demo_run_reaches_its_accuracy():
     """10 frames of the demo scene at 96x72 through Slam, evaluated on every frame.
 
-    Measured (CPU, 2 threads): ATE RMSE 0.15 cm aligned, PSNR 31.2 dB, mIoU 92.6 %, depth
-    L1 2.7 cm, ~7700 Gaussians, ~13 s. The thresholds leave a wide margin (3x, 3 dB, 12
-    points) and are still far inside the paper's targets (< 1 cm, > 25 dB, > 60 %).
+    Measured (CPU, 2 threads): ATE RMSE 0.15-0.16 cm aligned, PSNR 31.2-31.3 dB, mIoU
+    92.6 %, depth L1 2.7 cm, ~7700 Gaussians, ~13 s. The thresholds are the demo's targets
+    (ATE <= 1 cm, PSNR >= 30 dB, mIoU >= 90 %), ATE's tightened to 0.5 cm.
     """
     scene = demo_scene(10, 96, 72)
     cfg = demo_config(*RUN_OVERRIDES)
@@ -50,8 +50,8 @@ def test_slow_demo_run_reaches_its_accuracy():
 
     metrics = evaluate_run(slam, every=1)
     assert metrics["ate_rmse_cm"] < 0.5, metrics["ate_rmse_cm"]
-    assert metrics["psnr_db"] > 28.0, metrics["psnr_db"]
-    assert metrics["miou_percent"] > 80.0, metrics["miou_percent"]
+    assert metrics["psnr_db"] >= 30.0, metrics["psnr_db"]
+    assert metrics["miou_percent"] >= 90.0, metrics["miou_percent"]
     assert metrics["depth_l1_cm"] < 5.0, metrics["depth_l1_cm"]
     assert metrics["gaussians"] == slam.state.field.num_gaussians
     assert metrics["evaluated_frames"] == list(range(10))
