@@ -57,6 +57,23 @@ def test_slow_demo_run_reaches_its_accuracy():
     assert metrics["evaluated_frames"] == list(range(10))
 
 
+def test_an_anisotropic_run_tracks_and_maps():
+    """6 frames at 64x48 with model.isotropic=false: three scales and a trained rotation per
+    Gaussian. Measured: ATE 0.49 cm (isotropic, same settings: 0.55), PSNR 29.5 dB, ~14 s."""
+    cfg = demo_config("mapping.first_frame_iterations=200", "tracking.iterations=60",
+                      "mapping.iterations=20", "model.isotropic=false")  # fmt: skip
+    slam = Slam(cfg, demo_scene(6, 64, 48), CPU)
+    slam.run()
+    params = {k: t.detach() for k, t in slam.state.field.params.items()}
+    assert params["log_scales"].shape[1] == 3
+    assert float(params["log_scales"].std(dim=1).max()) > 0.1  # the axes grew apart
+    assert float((params["quats"][:, 1:].abs().sum(1) > 1e-3).float().mean()) > 0.5  # turned
+
+    metrics = evaluate_run(slam, every=1)
+    assert metrics["ate_rmse_cm"] < 1.0, metrics["ate_rmse_cm"]
+    assert metrics["psnr_db"] > 27.0, metrics["psnr_db"]
+
+
 def test_cli_writes_every_output(tmp_path, capsys):
     """gs3lam-run on 3 frames of the demo (its size is fixed at 160x120) with few iterations."""
     out = tmp_path / "run"
