@@ -1,5 +1,5 @@
 // The SLAM's semantic decoder (a linear map of each pixel's rendered features to class
-// logits, paper Eq. 6) and its per-pixel cross-entropy, fused on the GPU: neither the
+// logits, paper Eq. 8) and its per-pixel cross-entropy, fused on the GPU: neither the
 // logits [P, K] nor their softmax is ever written. The twin of
 // semantic_cross_entropy(decoder(features), targets) in gs3lam/slam/losses.py.
 // Every pointer is device memory allocated by the caller (torch); every launch goes to

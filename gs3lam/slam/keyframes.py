@@ -1,6 +1,6 @@
 """Keyframes and the choice of the frame each mapping iteration optimises (paper §3.3).
 
-RSKM (Eq. 10): iteration i uses the current frame when i mod t_opt = 0 and a
+RSKM (Eq. 13): iteration i uses the current frame when i mod t_opt = 0 and a
 keyframe drawn uniformly from the whole history otherwise. LCKM (SplaTAM's
 local co-visibility window) is the baseline the paper compares against.
 """

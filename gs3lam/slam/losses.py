@@ -1,4 +1,4 @@
-"""Loss terms of tracking and mapping (paper §3.3-3.4, Eq. 9)."""
+"""Loss terms of tracking and mapping (paper §3.3-3.4, Eqs. 12, 15-18, 21)."""
 
 from __future__ import annotations
 
@@ -308,7 +308,7 @@ def depth_adaptive_scale_regularization(
     band_sigmas: float = 2.0,
     in_play: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """DSR (Eq. 9): mean s of the scales above mu + 2 sigma, mean -log s below mu - 2 sigma.
+    """DSR (Eq. 12): mean s of the scales above mu + 2 sigma, mean -log s below mu - 2 sigma.
 
     scales: activated scales, [N, 1] or [N, 3]; mu and sigma over all of them, or over the
     Gaussians whose in_play ([N] of 1 and 0) is 1: the others (set aside by a pruning)

@@ -1,6 +1,6 @@
 """Mapping (paper §3.3): expansion of the SG-Field where the map does not yet
 explain the frame, then joint optimisation with RSKM or LCKM keyframes, the
-mapping loss (Eq. 13) with DSR (Eq. 9), and pruning."""
+mapping loss (Eq. 18) with DSR (Eq. 12), and pruning."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ class MappingSettings:
     iterations: int
     lrs: dict[str, float]  # per SG-Field parameter and "decoder"
     weight_color: float
-    ssim_weight: float  # lambda of Eq. 11
+    ssim_weight: float  # lambda of Eq. 15
     ssim_window: int
     ssim_sigma: float
     weight_depth: float
@@ -95,7 +95,7 @@ def unobserved_mask(
     tau_unobs: float,
     depth_error_factor: float,
 ) -> torch.Tensor:
-    """M_unobs (Eq. 8) restricted to valid depth: thin map, or geometry in front of the map.
+    """M_unobs (Eq. 11) restricted to valid depth: thin map, or geometry in front of the map.
 
     (The authors' code omits the valid-depth test and creates Gaussians at the
     camera centre in depth holes.)

@@ -18,7 +18,7 @@ from gs3lam.slam.losses import (
 
 
 class SemanticDecoder(torch.nn.Module):
-    """The 1x1 convolution F_cnn from rendered N_sem features to K class logits (Eq. 6)."""
+    """The 1x1 convolution F_cnn from rendered N_sem features to K class logits (Eq. 8)."""
 
     def __init__(self, n_features: int, num_classes: int):
         super().__init__()

@@ -1,4 +1,4 @@
-"""Frame-to-model tracking (paper §3.4, Eq. 14): the camera pose of a new frame
+"""Frame-to-model tracking (paper §3.4, Eq. 20-21): the camera pose of a new frame
 is optimised against the frozen SG-Field through the rasterizer's pose gradient."""
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def observed_mask(
     depth_error: torch.Tensor | None = None,
     valid: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """M_obs (Eq. 15): valid depth, alpha > tau_obs, depth error < factor x median error.
+    """M_obs (Eq. 21): valid depth, alpha > tau_obs, depth error < factor x median error.
 
     depth_error: |render_depth - depth|, and valid: depth > 0, when the caller has them.
     """
