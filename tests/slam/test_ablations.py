@@ -121,6 +121,6 @@ def test_no_observed_mask_tracks_on_the_unmapped_pixels_too(frame):
         losses.append(float(loss))
         masks.append(mask)
     on, off = masks
-    assert bool((on & ~off).sum() == 0)  # the switch only widens M_obs ...
+    assert not (on & ~off).any()  # the switch only widens M_obs ...
     assert int(off.sum()) > int(on.sum()) + W * H // 8  # ... by much of the unmapped half
     assert losses[1] > losses[0]
