@@ -59,7 +59,7 @@ def test_slow_demo_run_reaches_its_accuracy():
 
 def test_an_anisotropic_run_tracks_and_maps():
     """6 frames at 64x48 with model.isotropic=false: three scales and a trained rotation per
-    Gaussian. Measured: ATE 0.49 cm (isotropic, same settings: 0.55), PSNR 29.5 dB, ~14 s."""
+    Gaussian. Measured: ATE 0.49 cm (isotropic, same settings: 0.55), PSNR 29.5 dB, 10-14 s."""
     cfg = demo_config("mapping.first_frame_iterations=200", "tracking.iterations=60",
                       "mapping.iterations=20", "model.isotropic=false")  # fmt: skip
     slam = Slam(cfg, demo_scene(6, 64, 48), CPU)
