@@ -15,6 +15,7 @@ from gs3lam.slam.mapping import map_frame
 from gs3lam.slam.pose import quat_to_rotmat
 from gs3lam.slam.render import SemanticDecoder
 from gs3lam.slam.settings import mapping_settings
+from gs3lam.slam.system import Slam
 
 CPU = torch.device("cpu")
 
@@ -28,6 +29,36 @@ def demo_scene(num_frames: int = 1, width: int = 64, height: int = 48) -> DemoSc
 def demo_config(*overrides: str) -> Config:
     """The packaged demo config on the CPU, with extra key=value overrides."""
     return load_config("demo", ["run.device=cpu", *overrides])
+
+
+def finished_demo_run(num_frames: int, *overrides: str) -> Slam:
+    """A whole CPU run of demo frames at 64x48 with the demo config and overrides. The
+    scene is a fresh object: nothing cached in another run's sequence may leak over."""
+    scene = DemoScene(num_frames=num_frames, width=64, height=48)
+    slam = Slam(demo_config(*overrides), scene, CPU)
+    slam.run()
+    return slam
+
+
+def assert_same_poses_and_map(a: Slam, b: Slam) -> None:
+    """Two runs agree to the bit on every pose and every map parameter."""
+    sa, sb = a.state, b.state
+    assert len(sa.poses) == len(sb.poses)
+    for i, (pa, pb) in enumerate(zip(sa.poses, sb.poses)):
+        assert torch.equal(pa, pb), f"pose {i} differs by {float((pa - pb).abs().max()):.3g}"
+    assert sa.field.num_gaussians == sb.field.num_gaussians
+    for name, value in sa.field.params.items():
+        assert torch.equal(value.detach(), sb.field.params[name].detach()), name
+
+
+def left_half_field(frame: FrameTensors) -> SGField:
+    """A map of the left half of the frame's valid pixels (one isotropic Gaussian per pixel,
+    16 features drawn with seed 1): the right half renders with alpha ~ 0."""
+    columns = torch.arange(frame.width)[None].expand(frame.height, frame.width)
+    left = (frame.depth > 0) & (columns < frame.width // 2)
+    gen = torch.Generator().manual_seed(1)
+    return SGField(gaussians_from_pixels(frame.rgb, frame.depth, left, frame.K,
+                                         frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
 
 
 def frame_tensors(scene: DemoScene, i: int = 0) -> FrameTensors:

@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from gs3lam.config import ABLATIONS
-from gs3lam.slam.field import SGField, gaussians_from_pixels
 from gs3lam.slam.losses import depth_adaptive_scale_regularization
 from gs3lam.slam.mapping import mapping_loss
 from gs3lam.slam.pose import invert_rigid
@@ -19,7 +18,7 @@ from gs3lam.slam.settings import expansion_settings, mapping_settings, tracking_
 from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import observed_mask, tracking_loss
 
-from .helpers import CPU, demo_config, demo_scene, frame_tensors
+from .helpers import CPU, demo_config, demo_scene, frame_tensors, left_half_field
 
 W, H = 64, 48
 
@@ -72,14 +71,6 @@ def test_no_semantics_drops_the_labels_and_the_decoder():
 @pytest.fixture(scope="module")
 def frame():
     return frame_tensors(demo_scene(1, W, H), 0)
-
-
-def left_half_field(frame) -> SGField:
-    """A map of the left half of the frame only: the right half renders with alpha ~ 0."""
-    left = (frame.depth > 0) & (torch.arange(W)[None].expand(H, W) < W // 2)
-    gen = torch.Generator().manual_seed(0)
-    return SGField(gaussians_from_pixels(frame.rgb, frame.depth, left, frame.K,
-                                         frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
 
 
 def test_no_dsr_leaves_out_exactly_the_dsr_term(frame):

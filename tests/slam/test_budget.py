@@ -23,7 +23,16 @@ from gs3lam.slam.settings import mapping_settings, tracking_settings
 from gs3lam.slam.system import Slam
 from gs3lam.slam.tracking import track_frame
 
-from .helpers import CPU, demo_config, demo_scene, frame_tensors, mapped_demo_frame, perturb_pose
+from .helpers import (
+    CPU,
+    assert_same_poses_and_map,
+    demo_config,
+    demo_scene,
+    finished_demo_run,
+    frame_tensors,
+    mapped_demo_frame,
+    perturb_pose,
+)
 
 
 def test_budget_capacities():
@@ -187,18 +196,10 @@ def test_a_slam_run_with_sync_free_renders_is_the_run_without():
     overrides = ("mapping.first_frame_iterations=20", "tracking.iterations=6",
                  "mapping.iterations=6", "mapping.keyframe_every=2")  # fmt: skip
 
-    def run(mode: str) -> Slam:
-        scene = DemoScene(num_frames=4, width=64, height=48)
-        slam = Slam(demo_config(*overrides, f"run.sync_free_renders={mode}"), scene, CPU)
-        slam.run()
-        return slam
-
-    on, off = run("always"), run("never")
+    on = finished_demo_run(4, *overrides, "run.sync_free_renders=always")
+    off = finished_demo_run(4, *overrides, "run.sync_free_renders=never")
     assert on.budget.enabled and not off.budget.enabled
-    for a, b in zip(on.state.poses, off.state.poses):
-        assert torch.equal(a, b)
-    for k, v in on.state.field.params.items():
-        assert torch.equal(v, off.state.field.params[k]), k
+    assert_same_poses_and_map(on, off)
     assert sum(log.over_capacity for log in on.state.logs) == 0
     auto = Slam(demo_config(), DemoScene(num_frames=1, width=8, height=8), CPU)
     assert not auto.budget.enabled  # 'auto': on CUDA only

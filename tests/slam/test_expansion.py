@@ -19,7 +19,7 @@ from gs3lam.slam.mapping import ExpansionSettings, expand, unobserved_mask
 from gs3lam.slam.pose import invert_rigid
 from gs3lam.slam.render import render_field
 
-from .helpers import demo_scene, frame_tensors, project
+from .helpers import demo_scene, frame_tensors, left_half_field, project
 
 W, H = 64, 48
 SETTINGS = ExpansionSettings(
@@ -40,13 +40,6 @@ def frame():
 
 def columns() -> torch.Tensor:
     return torch.arange(W)[None].expand(H, W)
-
-
-def left_half_field(frame) -> SGField:
-    left = (frame.depth > 0) & (columns() < W // 2)
-    gen = torch.Generator().manual_seed(1)
-    return SGField(gaussians_from_pixels(frame.rgb, frame.depth, left, frame.K,
-                                         frame.gt_c2w.float(), 16, True, gen))  # fmt: skip
 
 
 def render_unobserved(field, frame, s=SETTINGS) -> torch.Tensor:

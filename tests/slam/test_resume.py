@@ -19,7 +19,7 @@ from gs3lam.datasets.demo import DemoScene
 from gs3lam.io.checkpoint import load_checkpoint
 from gs3lam.slam.system import Slam
 
-from .helpers import CPU, demo_config
+from .helpers import CPU, assert_same_poses_and_map, demo_config
 
 N_FRAMES = 5
 # keyframe_every=2 so that RSKM draws keyframes (from the generator) on every frame.
@@ -49,13 +49,9 @@ def straight() -> Slam:
 
 def assert_same_run(a: Slam, b: Slam) -> None:
     sa, sb = a.state, b.state
-    assert len(sa.poses) == len(sb.poses) == N_FRAMES
-    for i, (pa, pb) in enumerate(zip(sa.poses, sb.poses)):
-        assert pa.dtype == pb.dtype == torch.float64
-        assert torch.equal(pa, pb), f"pose {i} differs by {float((pa - pb).abs().max()):.3g}"
-    assert sa.field.num_gaussians == sb.field.num_gaussians
-    for name, value in sa.field.params.items():
-        assert torch.equal(value.detach(), sb.field.params[name].detach()), name
+    assert len(sa.poses) == N_FRAMES
+    assert all(pa.dtype == pb.dtype == torch.float64 for pa, pb in zip(sa.poses, sb.poses))
+    assert_same_poses_and_map(a, b)
     for name, value in sa.decoder.state_dict().items():
         assert torch.equal(value, sb.decoder.state_dict()[name]), f"decoder {name}"
     assert sa.keyframe_ids == sb.keyframe_ids

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import torch
 
-from gs3lam.datasets.demo import DemoScene
 from gs3lam.slam.system import Slam
 
-from .helpers import CPU, demo_config
+from .helpers import assert_same_poses_and_map, finished_demo_run
 
 # keyframe_every=1 so that RSKM draws keyframes (from the seeded generator) on every frame.
 OVERRIDES = ("mapping.first_frame_iterations=20", "tracking.iterations=6",
@@ -16,19 +15,13 @@ OVERRIDES = ("mapping.first_frame_iterations=20", "tracking.iterations=6",
 
 
 def run_with_seed(seed: int) -> Slam:
-    scene = DemoScene(num_frames=3, width=64, height=48)
-    slam = Slam(demo_config(*OVERRIDES, f"run.seed={seed}"), scene, CPU)
-    slam.run()
-    return slam
+    return finished_demo_run(3, *OVERRIDES, f"run.seed={seed}")
 
 
 def test_the_seed_decides_the_run():
     a, again, other = run_with_seed(3), run_with_seed(3), run_with_seed(4)
     assert len(a.state.poses) == 3
-    for pa, pb in zip(a.state.poses, again.state.poses):
-        assert torch.equal(pa, pb)
-    for name, value in a.state.field.params.items():
-        assert torch.equal(value, again.state.field.params[name]), name
+    assert_same_poses_and_map(a, again)
 
     features = a.state.field.params["features"]
     other_features = other.state.field.params["features"]
