@@ -33,14 +33,19 @@ def check_tensor(
     device: torch.device | None = None,
     dtypes: Sequence[torch.dtype] = (torch.float32,),
 ) -> torch.Tensor:
-    """``shape`` entries of None accept any size; returns the tensor."""
+    """``shape`` entries of None accept any size; returns the tensor. Written for speed
+    (every rasterize call checks nine tensors): plain loops, no generator."""
     if not isinstance(value, torch.Tensor):
         raise ValueError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
-    if value.dim() != len(shape) or any(
-        s is not None and d != s for d, s in zip(value.shape, shape)
-    ):
+    got = value.shape
+    fits = len(got) == len(shape)
+    if fits:
+        for d, s in zip(got, shape):
+            if s is not None and d != s:
+                fits = False
+    if not fits:
         want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-        raise ValueError(f"{name} must have shape {want}, got {list(value.shape)}")
+        raise ValueError(f"{name} must have shape {want}, got {list(got)}")
     if value.dtype not in dtypes:
         names = " or ".join(str(d).replace("torch.", "") for d in dtypes)
         raise ValueError(f"{name} must be {names}, got {str(value.dtype).replace('torch.', '')}")
@@ -188,7 +193,7 @@ def check_memory(n: int, channels: int, width: int, height: int, device: torch.d
         )
 
 
-@dataclass(frozen=True)
+@dataclass  # not frozen: a frozen one is several times slower to build
 class RasterInputs:
     """The checked tensors of a rasterize() call (features [N, C] and background [3] filled in)."""
 
