@@ -113,13 +113,13 @@ PYBIND11_MODULE(_C, m) {
       [](int width, int height, int64_t n, Ptr means2d, Ptr conics, Ptr depths, Ptr radii,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr sorted_ids,
          Ptr tile_starts, Ptr packed, bool packed_by_binning, Ptr out_color, Ptr out_features,
-         Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib, int num_threads) {
+         Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib, Ptr out_alpha, int num_threads) {
         const gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
-        const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
-                                       as<float>(out_depth), as<float>(out_transmittance),
-                                       as<int32_t>(out_n_contrib)};
+        const gs3lam::BlendOutputs out{as<float>(out_color),       as<float>(out_features),
+                                       as<float>(out_depth),       as<float>(out_transmittance),
+                                       as<int32_t>(out_n_contrib), as<float>(out_alpha)};
         return gs3lam::cpu::blend_forward(image_only_camera(width, height), n, in,
                                           as<float>(packed), packed_by_binning, out, num_threads);
       },

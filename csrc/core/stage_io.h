@@ -119,8 +119,9 @@ struct BlendOutputs {
   float* color;          // [H, W, 3]
   float* features;       // [H, W, C]
   float* depth;          // [H, W]
-  float* transmittance;  // [H, W] final T; alpha = 1 - T
+  float* transmittance;  // [H, W] final T
   int32_t* n_contrib;    // [H, W] entries of the tile list up to the last contributor
+  float* alpha;          // [H, W] 1 - T, the output rasterize() returns
 };
 
 struct BlendGradients {   // upstream, dL/d(output)

@@ -81,6 +81,7 @@ GS3LAM_CLONED void blend_tile(const Camera& cam, const BlendInputs& in,
       out.depth[pix] = a[3];
       for (int c = 0; c < C; ++c) out.features[C * pix + c] = a[4 + c];
       out.transmittance[pix] = s.T[p];
+      out.alpha[pix] = 1.0f - s.T[p];
       out.n_contrib[pix] = s.last[p];
     }
 }

@@ -23,21 +23,12 @@ namespace gs3lam::cuda {
 namespace {
 
 constexpr int kThreads = 256;
-constexpr uint32_t kCulledKey = 0xffffffffu;  // after every depth: no tiles anyway
 
 __device__ Camera image_camera(int width, int height) {
   Camera cam{};
   cam.width = width;
   cam.height = height;
   return cam;
-}
-
-__global__ void depth_keys_kernel(int64_t n, const float* depths, const int64_t* tiles_touched,
-                                  uint32_t* keys, int32_t* ids) {
-  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i >= n) return;
-  keys[i] = tiles_touched[i] > 0 ? depth_key_bits(depths[i]) : kCulledKey;
-  ids[i] = static_cast<int32_t>(i);
 }
 
 // A call given a capacity (>= 0): a count above it is an error of the call.
@@ -199,10 +190,10 @@ ReportReadback& report_readback() {
   return r;
 }
 
-PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      int64_t capacity, ProjectionReport* report, uint32_t* keys,
-                      uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
-                      void* temp, size_t temp_bytes, cudaStream_t stream) {
+PresortReport presort(int64_t n, const int64_t* tiles_touched, int64_t capacity,
+                      ProjectionReport* report, const uint32_t* keys, uint32_t* keys_sorted,
+                      const int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
+                      size_t temp_bytes, cudaStream_t stream) {
   ReportReadback* readback = nullptr;
   if (capacity < 0) {  // queued first: the host waits for the projection, not the sort
     readback = &report_readback();
@@ -212,9 +203,6 @@ PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touch
     check_call(cudaEventRecord(readback->copied, stream), "intersection count");
   }
   if (n > 0) {
-    depth_keys_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, depths, tiles_touched,
-                                                                        keys, ids);
-    check_launch("depth keys");
     cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0, 32,
                                     stream);
     check_launch("depth sort");

@@ -30,12 +30,16 @@ class DeviceGuard {
  public:
   explicit DeviceGuard(int device) {
     cudaGetDevice(&previous_);
-    if (device != previous_) cudaSetDevice(device);
+    switched_ = device != previous_;
+    if (switched_) cudaSetDevice(device);
   }
-  ~DeviceGuard() { cudaSetDevice(previous_); }
+  ~DeviceGuard() {
+    if (switched_) cudaSetDevice(previous_);
+  }
 
  private:
   int previous_ = 0;
+  bool switched_ = false;
 };
 
 gs3lam::cuda::DeviceCamera device_camera(Ptr viewmat, Ptr K, int width, int height,
@@ -67,7 +71,7 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr viewmat,
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
-         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr report) {
+         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr sort_keys, Ptr sort_ids, Ptr report) {
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
@@ -78,6 +82,7 @@ void bind_cuda(py::module_& m) {
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
         cu::project_forward(g, appearance,
                             device_camera(viewmat, K, width, height, near_plane, far_plane), out,
+                            {as<uint32_t>(sort_keys), as<int32_t>(sort_ids)},
                             as<cu::ProjectionReport>(report), as_stream(stream));
       },
       nogil);
@@ -85,14 +90,14 @@ void bind_cuda(py::module_& m) {
   m.def("presort_temp_bytes_cuda", [](int64_t n) { return cu::presort_temp_bytes(n); });
   m.def(
       "presort_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr depths, Ptr tiles_touched, int64_t capacity,
-         Ptr report, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
+      [](int device, Ptr stream, int64_t n, Ptr tiles_touched, int64_t capacity, Ptr report,
+         Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
          size_t temp_bytes) {
         DeviceGuard guard(device);
         const cu::PresortReport r =
-            cu::presort(n, as<const float>(depths), as<const int64_t>(tiles_touched), capacity,
-                        as<cu::ProjectionReport>(report), as<uint32_t>(keys),
-                        as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(depth_order),
+            cu::presort(n, as<const int64_t>(tiles_touched), capacity,
+                        as<cu::ProjectionReport>(report), as<const uint32_t>(keys),
+                        as<uint32_t>(keys_sorted), as<const int32_t>(ids), as<int32_t>(depth_order),
                         as<int64_t>(offsets), as<void>(temp), temp_bytes, as_stream(stream));
         return std::make_pair(r.n_isect, r.status);
       },
@@ -125,11 +130,11 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
          Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order, Ptr status, Ptr out_color,
-         Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib) {
+         Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib, Ptr out_alpha) {
         DeviceGuard guard(device);
-        const gs3lam::BlendOutputs out{as<float>(out_color), as<float>(out_features),
-                                       as<float>(out_depth), as<float>(out_transmittance),
-                                       as<int32_t>(out_n_contrib)};
+        const gs3lam::BlendOutputs out{as<float>(out_color),       as<float>(out_features),
+                                       as<float>(out_depth),       as<float>(out_transmittance),
+                                       as<int32_t>(out_n_contrib), as<float>(out_alpha)};
         gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);

@@ -16,6 +16,7 @@ __device__ void write_failed_pixel(int width, const PixelOfTile& pix, const Blen
     for (int c = 0; c < 3; ++c) out.color[3 * p + c] = nan;
     out.depth[p] = nan;
     out.transmittance[p] = nan;
+    out.alpha[p] = nan;
     out.n_contrib[p] = 0;
   }
   for (int c = 0; c < f_count; ++c)
@@ -88,6 +89,7 @@ __global__ void __launch_bounds__(kBlockPixels)
     for (int c = 0; c < 3; ++c) out.color[3 * p + c] = acc[c] + T * in.background[c];
     out.depth[p] = acc[3];
     out.transmittance[p] = T;
+    out.alpha[p] = 1.0f - T;
     out.n_contrib[p] = last;
   }
   float* f = out.features + static_cast<int64_t>(in.n_features) * p + f_offset;

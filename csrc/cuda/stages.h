@@ -41,14 +41,24 @@ struct ProjectionReport {
 };
 static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
 
+// The depth sort's input, which the projection writes as it goes (saving a pass
+// over the Gaussians): keys [N], the depth's bits (kCulledDepthKey, after every
+// depth, for a Gaussian that touches no tile), and ids [N] = 0, 1, ..., N - 1.
+struct DepthSortInputs {
+  uint32_t* keys;
+  int32_t* ids;
+};
+constexpr uint32_t kCulledDepthKey = 0xffffffffu;
+
 // report: zeroed, then written by the kernel.
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
-                     const DeviceCamera& cam, const ProjectOutputs& out, ProjectionReport* report,
-                     cudaStream_t stream);
+                     const DeviceCamera& cam, const ProjectOutputs& out,
+                     const DepthSortInputs& sort_in, ProjectionReport* report, cudaStream_t stream);
 
 // The Gaussians by depth (stable, so equal depths stay in index order; culled
 // ones last) into depth_order [N], and offsets [N]: the inclusive prefix sum
-// of their tiles_touched in that order. keys, keys_sorted, ids: [N] scratch.
+// of their tiles_touched in that order. keys, ids: the projection's
+// DepthSortInputs (left as they are); keys_sorted: [N] scratch.
 // temp: scratch of presort_temp_bytes(n) bytes.
 // capacity -1: the projection's report comes to the host (the call's one
 // sync) and is returned; the copy is queued before the sort, so the host
@@ -60,10 +70,10 @@ struct PresortReport {
   int32_t status;
 };
 size_t presort_temp_bytes(int64_t n);
-PresortReport presort(int64_t n, const float* depths, const int64_t* tiles_touched,
-                      int64_t capacity, ProjectionReport* report, uint32_t* keys,
-                      uint32_t* keys_sorted, int32_t* ids, int32_t* depth_order, int64_t* offsets,
-                      void* temp, size_t temp_bytes, cudaStream_t stream);
+PresortReport presort(int64_t n, const int64_t* tiles_touched, int64_t capacity,
+                      ProjectionReport* report, const uint32_t* keys, uint32_t* keys_sorted,
+                      const int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
+                      size_t temp_bytes, cudaStream_t stream);
 
 // What decides the tiles of a Gaussian (core/bin.h footprint).
 struct FootprintInputs {

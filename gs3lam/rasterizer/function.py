@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -36,7 +37,8 @@ class RasterizeGaussians(torch.autograd.Function):
         bins = stages.bin_gaussians(proj, cam, (colors, features), capacity)
         blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
         ctx.cam = cam
-        ctx.proj = proj
+        # Without the depth sort's scratch, which the backward does not read.
+        ctx.proj = proj if proj.presort is None else replace(proj, presort=None)
         ctx.bins = bins
         # Only buffers that are not returned: holding an output here would make
         # a reference cycle through its grad_fn.
@@ -45,10 +47,9 @@ class RasterizeGaussians(torch.autograd.Function):
         ctx.packed = blended.packed
         ctx.save_for_backward(means, quats, scales, opacities, colors, features, background)
         ctx.mark_non_differentiable(proj.radii)
-        alpha = (1.0 - blended.transmittance).unsqueeze(-1)
         depth = blended.depth.unsqueeze(-1)
-        return (blended.color, blended.features, depth, alpha, proj.radii, bins.intersections,
-                bins.status)  # fmt: skip
+        return (blended.color, blended.features, depth, blended.alpha, proj.radii,
+                bins.intersections, bins.status)  # fmt: skip
 
     @staticmethod
     def backward(  # type: ignore[override]

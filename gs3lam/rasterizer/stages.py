@@ -38,6 +38,9 @@ class Projection:
     # ProjectionReport): the INPUT_STATUS_ERRORS bits in the low word of [0], the
     # intersection count in [1]; read by binning in one transfer (or left on the device).
     report: torch.Tensor | None = None
+    # CUDA only: uint8, the depth sort's scratch (see _presort_scratch), its input
+    # keys and ids written by the projection.
+    presort: torch.Tensor | None = None
     # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
     # binning need not walk the footprints again.
     tile_sets: torch.Tensor | None = None
@@ -67,8 +70,9 @@ class Blended:
     color: torch.Tensor  # [H, W, 3]
     features: torch.Tensor  # [H, W, C]
     depth: torch.Tensor  # [H, W]
-    transmittance: torch.Tensor  # [H, W] final T (alpha = 1 - T)
+    transmittance: torch.Tensor  # [H, W] final T
     n_contrib: torch.Tensor  # [H, W] int32
+    alpha: torch.Tensor  # [H, W, 1] 1 - T, written by the blend (no extra op)
     # CPU only: the Gaussians' packed records (csrc/cpu/tile_walk.h), which the
     # backward pass reads again instead of packing them a second time.
     packed: torch.Tensor | None = None
@@ -114,6 +118,7 @@ def project(
     checks on the way (the CPU path checks it in Python, where a sync is free)."""
     n = means.shape[0]
     kw = {"device": means.device}
+    cuda = means.is_cuda
     out = Projection(
         means2d=torch.empty(n, 2, dtype=torch.float32, **kw),
         conics=torch.empty(n, 3, dtype=torch.float32, **kw),
@@ -121,10 +126,11 @@ def project(
         radii=torch.empty(n, dtype=torch.int32, **kw),
         tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
         opacities=opacities,
-        report=torch.empty(2, dtype=torch.int64, **kw) if means.is_cuda else None,
-        tile_sets=None if means.is_cuda else torch.empty(n, 2, dtype=torch.int64),
+        report=torch.empty(2, dtype=torch.int64, **kw) if cuda else None,
+        presort=_presort_scratch(n, means.device) if cuda else None,
+        tile_sets=None if cuda else torch.empty(n, 2, dtype=torch.int64),
     )
-    if means.is_cuda:
+    if cuda:
         colors, features, background = checked if checked is not None else (None, None, None)
         n_features = 0 if features is None else features.shape[1]
         appearance = (_ptr(colors), _ptr(features), n_features, _ptr(background))
@@ -136,9 +142,32 @@ def project(
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
         _ptr(out.tiles_touched),
     )  # fmt: skip
-    args = (*args, _ptr(out.report) if means.is_cuda else _ptr(out.tile_sets))
+    if cuda:
+        keys, _, ids, *_ = _presort_parts(out.presort, n)
+        args = (*args, keys, ids, _ptr(out.report))
+    else:
+        args = (*args, _ptr(out.tile_sets))
     _launch("project_forward", means, *args)
     return out
+
+
+def _presort_scratch(n: int, device: torch.device) -> torch.Tensor:
+    """The depth sort's scratch in one allocation: keys (uint32 bits) in and out, ids (iota,
+    then the depth order) in and out, then the prefix sums and CUB's temporary storage, each
+    256-byte aligned (as CUB wants its storage). The projection writes the keys and ids in."""
+    temp_bytes = max(1, native().presort_temp_bytes_cuda(n))
+    return torch.empty(_aligned(_aligned(16 * n) + 8 * n) + temp_bytes, dtype=torch.uint8,
+                       device=device)  # fmt: skip
+
+
+def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, int, int, int, int, int, int]:
+    """Pointers into _presort_scratch: keys in, keys out, ids in, depth order, offsets, CUB's
+    temporary storage, and that storage's size in bytes."""
+    base = scratch.data_ptr()
+    offsets_at = _aligned(16 * n)
+    temp_at = _aligned(offsets_at + 8 * n)
+    return (base, base + 4 * n, base + 8 * n, base + 12 * n, base + offsets_at, base + temp_at,
+            scratch.numel() - temp_at)  # fmt: skip
 
 
 def num_tiles(width: int, height: int) -> int:
@@ -218,20 +247,12 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
     stream = cuda_stream(dev)
-    # The depth sort's scratch in one allocation: keys (uint32 bits) in and out, ids
-    # (iota, then the depth order) in and out, then the prefix sums and CUB's temporary
-    # storage, each 256-byte aligned (as CUB wants its storage).
-    offsets_at = _aligned(16 * n)
-    temp_at = _aligned(offsets_at + 8 * n)
-    temp_bytes = max(1, c.presort_temp_bytes_cuda(n))
-    scratch = torch.empty(temp_at + temp_bytes, dtype=torch.uint8, device=dev)
-    keys_in = scratch.data_ptr()
-    keys_out, ids_in, depth_order = keys_in + 4 * n, keys_in + 8 * n, keys_in + 12 * n
-    offsets, temp = keys_in + offsets_at, keys_in + temp_at
+    keys_in, keys_out, ids_in, depth_order, offsets, temp, temp_bytes = _presort_parts(
+        proj.presort, n
+    )
     n_isect, status = c.presort_cuda(
-        dev.index, stream, n, _ptr(proj.depths), _ptr(proj.tiles_touched),
-        -1 if capacity is None else capacity, _ptr(proj.report), keys_in, keys_out,
-        ids_in, depth_order, offsets, temp, temp_bytes,
+        dev.index, stream, n, _ptr(proj.tiles_touched), -1 if capacity is None else capacity,
+        _ptr(proj.report), keys_in, keys_out, ids_in, depth_order, offsets, temp, temp_bytes,
     )  # fmt: skip
     device_count = 0
     if capacity is None:
@@ -289,6 +310,7 @@ def blend(
         depth=torch.empty(h, w, dtype=torch.float32, **kw),
         transmittance=torch.empty(h, w, dtype=torch.float32, **kw),
         n_contrib=torch.empty(h, w, dtype=torch.int32, **kw),
+        alpha=torch.empty(h, w, 1, dtype=torch.float32, **kw),
         packed=packed,
     )
     status = _launch(
@@ -297,13 +319,13 @@ def blend(
         _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records,
         _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
-        _ptr(out.n_contrib),
+        _ptr(out.n_contrib), _ptr(out.alpha),
     )  # fmt: skip
     if status:  # the CPU checks the background, and the rest when it packs (see bin_gaussians)
         raise_for_input_status(status)
     if not colors.is_cuda and isinstance(bins.status, torch.Tensor) and bins.status:
         # What a CUDA call over its capacity gives.
-        for t in (out.color, out.features, out.depth, out.transmittance):
+        for t in (out.color, out.features, out.depth, out.transmittance, out.alpha):
             t.fill_(float("nan"))
         out.n_contrib.zero_()
     return out
