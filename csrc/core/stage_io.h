@@ -27,25 +27,32 @@ enum InputStatus : int32_t {
   kIntersectionOverflow = 64,
 };
 
-// Whether the count values at v (null: none) are all finite.
+// Whether the count values at v (null: none) are all finite. NaN and +-inf have
+// every exponent bit set. An integer |, unlike && (or a float sum, which may not
+// be reordered), vectorises on the CPU and lets the GPU issue every load at once.
 GS3LAM_HD bool all_finite(const float* v, int64_t count) {
   if (v == nullptr) return true;
-#if defined(__CUDA_ARCH__)
-  bool ok = true;
-  for (int64_t k = 0; k < count; ++k) ok = ok && isfinite(v[k]);
-  return ok;
-#else
-  // NaN and +-inf have every exponent bit set. An integer |, unlike && (or a
-  // float sum, which may not be reordered), vectorises.
   constexpr uint32_t kExponent = 0x7f800000u;
   uint32_t bad = 0u;
+#if defined(__CUDA_ARCH__)
+  const auto bad_bits = [](float x) {
+    return static_cast<uint32_t>((__float_as_uint(x) & kExponent) == kExponent);
+  };
+  int64_t k = 0;
+  if (reinterpret_cast<uintptr_t>(v) % 16 == 0)  // a feature row, usually: 128-bit loads
+    for (; k + 4 <= count; k += 4) {
+      const float4 q = *reinterpret_cast<const float4*>(v + k);
+      bad |= bad_bits(q.x) | bad_bits(q.y) | bad_bits(q.z) | bad_bits(q.w);
+    }
+  for (; k < count; ++k) bad |= bad_bits(v[k]);
+#else
   for (int64_t k = 0; k < count; ++k) {
     uint32_t bits;
     std::memcpy(&bits, v + k, sizeof(bits));
     bad |= static_cast<uint32_t>((bits & kExponent) == kExponent);
   }
-  return bad == 0u;
 #endif
+  return bad == 0u;
 }
 
 // Inputs of every stage that reads Gaussians.

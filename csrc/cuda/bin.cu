@@ -50,14 +50,17 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
                                     uint32_t* keys, int32_t* ids) {
   const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (j >= n) return;
+  int64_t at = j == 0 ? 0 : offsets[j - 1];
+  const int64_t end = min(offsets[j], capacity);
+  // No slot to fill: a Gaussian that touches no tile (culled ones rank last, so
+  // whole warps leave here) or whose slots lie past the capacity. Decided on the
+  // coalesced offsets, before any of the Gaussian's attributes are gathered.
+  if (at >= end) return;
   const int32_t i = depth_order[j];
-  if (in.radii[i] <= 0) return;
   const Camera cam = image_camera(width, height);
   const Sym2 conic{in.conics[3 * i], in.conics[3 * i + 1], in.conics[3 * i + 2]};
   const Footprint f = footprint(cam, Vec2{in.means2d[2 * i], in.means2d[2 * i + 1]}, conic,
                                 in.opacities[i], in.radii[i]);
-  const int64_t end = min(offsets[j], capacity);
-  int64_t at = j == 0 ? 0 : offsets[j - 1];
   const int tiles_x = cam.tiles_x();
   const int64_t n_tiles = static_cast<int64_t>(tiles_x) * cam.tiles_y();
   for_each_tile_xy(f, [&](int tx, int ty) {
