@@ -151,21 +151,26 @@ def project(
     return out
 
 
+def _presort_layout(n: int) -> tuple[int, int]:
+    """Byte offsets in the depth sort's scratch of the prefix sums and of CUB's temporary
+    storage. Before them: keys (uint32 bits) in and out, ids (iota, then the depth order)
+    in and out, N each; every part 256-byte aligned, as CUB wants its storage."""
+    offsets_at = _aligned(16 * n)
+    return offsets_at, _aligned(offsets_at + 8 * n)
+
+
 def _presort_scratch(n: int, device: torch.device) -> torch.Tensor:
-    """The depth sort's scratch in one allocation: keys (uint32 bits) in and out, ids (iota,
-    then the depth order) in and out, then the prefix sums and CUB's temporary storage, each
-    256-byte aligned (as CUB wants its storage). The projection writes the keys and ids in."""
+    """The depth sort's scratch in one allocation (_presort_layout). The projection writes
+    the keys and ids in."""
     temp_bytes = max(1, native().presort_temp_bytes_cuda(n))
-    return torch.empty(_aligned(_aligned(16 * n) + 8 * n) + temp_bytes, dtype=torch.uint8,
-                       device=device)  # fmt: skip
+    return torch.empty(_presort_layout(n)[1] + temp_bytes, dtype=torch.uint8, device=device)
 
 
 def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, int, int, int, int, int, int]:
     """Pointers into _presort_scratch: keys in, keys out, ids in, depth order, offsets, CUB's
     temporary storage, and that storage's size in bytes."""
     base = scratch.data_ptr()
-    offsets_at = _aligned(16 * n)
-    temp_at = _aligned(offsets_at + 8 * n)
+    offsets_at, temp_at = _presort_layout(n)
     return (base, base + 4 * n, base + 8 * n, base + 12 * n, base + offsets_at, base + temp_at,
             scratch.numel() - temp_at)  # fmt: skip
 
