@@ -27,31 +27,29 @@ enum InputStatus : int32_t {
   kIntersectionOverflow = 64,
 };
 
-// Whether the count values at v (null: none) are all finite. NaN and +-inf have
-// every exponent bit set. An integer |, unlike && (or a float sum, which may not
-// be reordered), vectorises on the CPU and lets the GPU issue every load at once.
+// 1 when x is NaN or +-inf: every exponent bit set.
+GS3LAM_HD uint32_t non_finite_bit(float x) {
+  constexpr uint32_t kExponent = 0x7f800000u;
+  uint32_t bits;
+  std::memcpy(&bits, &x, sizeof(bits));
+  return static_cast<uint32_t>((bits & kExponent) == kExponent);
+}
+
+// Whether the count values at v (null: none) are all finite. An integer |, unlike &&
+// (or a float sum, which may not be reordered), vectorises on the CPU and lets the GPU
+// issue every load at once.
 GS3LAM_HD bool all_finite(const float* v, int64_t count) {
   if (v == nullptr) return true;
-  constexpr uint32_t kExponent = 0x7f800000u;
   uint32_t bad = 0u;
-#if defined(__CUDA_ARCH__)
-  const auto bad_bits = [](float x) {
-    return static_cast<uint32_t>((__float_as_uint(x) & kExponent) == kExponent);
-  };
   int64_t k = 0;
+#if defined(__CUDA_ARCH__)
   if (reinterpret_cast<uintptr_t>(v) % 16 == 0)  // a feature row, usually: 128-bit loads
     for (; k + 4 <= count; k += 4) {
       const float4 q = *reinterpret_cast<const float4*>(v + k);
-      bad |= bad_bits(q.x) | bad_bits(q.y) | bad_bits(q.z) | bad_bits(q.w);
+      bad |= non_finite_bit(q.x) | non_finite_bit(q.y) | non_finite_bit(q.z) | non_finite_bit(q.w);
     }
-  for (; k < count; ++k) bad |= bad_bits(v[k]);
-#else
-  for (int64_t k = 0; k < count; ++k) {
-    uint32_t bits;
-    std::memcpy(&bits, v + k, sizeof(bits));
-    bad |= static_cast<uint32_t>((bits & kExponent) == kExponent);
-  }
 #endif
+  for (; k < count; ++k) bad |= non_finite_bit(v[k]);
   return bad == 0u;
 }
 
