@@ -1,6 +1,5 @@
 #include <thrust/iterator/permutation_iterator.h>
 
-#include <cub/block/block_scan.cuh>
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
 #include <stdexcept>
@@ -100,40 +99,6 @@ __global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const uint3
   for (int64_t t = prev + 1; t <= tile; ++t) starts[t] = i;
   if (i == n_isect - 1)
     for (int64_t t = tile + 1; t <= n_tiles; ++t) starts[t] = n_isect;
-}
-
-// One block: a counting sort of the tiles on their list length, longest first,
-// in kOrderBuckets buckets of equal width (within a bucket the order is
-// arbitrary; no pixel depends on it).
-constexpr int kOrderThreads = 1024, kOrderBuckets = kOrderThreads;
-
-__global__ void __launch_bounds__(kOrderThreads)
-    order_tiles_kernel(int64_t n_tiles, const int64_t* starts, int32_t* order) {
-  using Scan = cub::BlockScan<int, kOrderThreads>;
-  __shared__ typename Scan::TempStorage scan;
-  __shared__ int cursor[kOrderBuckets];
-  __shared__ unsigned long long longest;
-  if (threadIdx.x == 0) longest = 0;
-  cursor[threadIdx.x] = 0;
-  __syncthreads();
-  unsigned long long mine = 0;
-  for (int64_t t = threadIdx.x; t < n_tiles; t += kOrderThreads)
-    mine = max(mine, static_cast<unsigned long long>(starts[t + 1] - starts[t]));
-  atomicMax(&longest, mine);
-  __syncthreads();
-  const unsigned long long top = longest;
-  const auto bucket = [&](int64_t t) {  // 0 for the longest lists
-    const auto length = static_cast<unsigned long long>(starts[t + 1] - starts[t]);
-    return top == 0 ? 0 : static_cast<int>((top - length) * (kOrderBuckets - 1) / top);
-  };
-  for (int64_t t = threadIdx.x; t < n_tiles; t += kOrderThreads) atomicAdd(&cursor[bucket(t)], 1);
-  __syncthreads();
-  int first = cursor[threadIdx.x];
-  Scan(scan).ExclusiveSum(first, first);
-  cursor[threadIdx.x] = first;
-  __syncthreads();
-  for (int64_t t = threadIdx.x; t < n_tiles; t += kOrderThreads)
-    order[atomicAdd(&cursor[bucket(t)], 1)] = static_cast<int32_t>(t);
 }
 
 int64_t tile_count(int width, int height) {
@@ -258,13 +223,6 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
   tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(n_isect, n_tiles,
                                                                              keys_sorted, starts);
   check_launch("tile ranges");
-}
-
-void order_tiles(int width, int height, const int64_t* tile_starts, int32_t* tile_order,
-                 cudaStream_t stream) {
-  order_tiles_kernel<<<1, kOrderThreads, 0, stream>>>(tile_count(width, height), tile_starts,
-                                                      tile_order);
-  check_launch("tile order");
 }
 
 }  // namespace gs3lam::cuda

@@ -21,6 +21,11 @@ using gs3lam::bind::ssim_images;
 
 namespace {
 
+int64_t tile_count(int width, int height) {
+  constexpr int t = gs3lam::kTileSize;
+  return static_cast<int64_t>((width + t - 1) / t) * ((height + t - 1) / t);
+}
+
 cudaStream_t as_stream(Ptr s) {
   return reinterpret_cast<cudaStream_t>(s);
 }
@@ -111,7 +116,7 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
          Ptr radii, Ptr depth_order, Ptr offsets, int width, int height, int64_t n_isect,
          Ptr device_count, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr ids_sorted, Ptr temp,
-         size_t temp_bytes, Ptr tile_starts, Ptr tile_order) {
+         size_t temp_bytes, Ptr tile_starts, Ptr plan, int64_t min_chunk) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
         const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
@@ -121,16 +126,24 @@ void bind_cuda(py::module_& m) {
                         height, n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
                         as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
                         as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
-        cu::order_tiles(width, height, as<const int64_t>(tile_starts), as<int32_t>(tile_order), s);
+        cu::plan_blend(width, height, as<const int64_t>(tile_starts), min_chunk,
+                       cu::blend_plan_at(as<int32_t>(plan), tile_count(width, height), nullptr), s);
       },
       nogil);
 
+  m.def("blend_plan_layout_cuda", [](int width, int height) {
+    const cu::BlendPlanLayout l = cu::blend_plan_layout(tile_count(width, height));
+    return std::make_pair(l.words, l.order_offset);
+  });
+  m.def("blend_scratch_floats_cuda",
+        [](int n_features) { return cu::blend_scratch_floats(n_features); });
   m.def(
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
          Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order, Ptr status, Ptr out_color,
-         Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib, Ptr out_alpha) {
+         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr plan, Ptr scratch, Ptr status,
+         Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
+         Ptr out_alpha) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color),       as<float>(out_features),
                                        as<float>(out_depth),       as<float>(out_transmittance),
@@ -139,9 +152,11 @@ void bind_cuda(py::module_& m) {
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
         in.entry_keys = as<const uint32_t>(entry_keys);
-        in.tile_order = as<const int32_t>(tile_order);
         in.status = as<const int32_t>(status);
-        cu::blend_forward(width, height, in, out, as_stream(stream));
+        cu::blend_forward(
+            width, height, in,
+            cu::blend_plan_at(as<int32_t>(plan), tile_count(width, height), as<float>(scratch)),
+            out, as_stream(stream));
       },
       nogil);
 

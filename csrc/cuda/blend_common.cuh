@@ -46,19 +46,24 @@ struct PixelOfTile {
   bool inside;
 };
 
-// Block b renders tile tile_order[b] (row-major when null).
-__device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
-                                                      const int32_t* tile_order) {
+// The pixel of this thread in tile `tile`.
+__device__ __forceinline__ PixelOfTile pixel_of_tile(int width, int height, int64_t tile) {
   const int tiles_x = (width + kTileSize - 1) / kTileSize;
   const int warp = threadIdx.x / 32, lane = threadIdx.x % 32;
   PixelOfTile p;
-  p.tile = tile_order != nullptr ? tile_order[blockIdx.x] : blockIdx.x;
-  p.px = static_cast<int>(p.tile % tiles_x) * kTileSize + (warp % kWarpsAcross) * kWarpWidth +
+  p.tile = tile;
+  p.px = static_cast<int>(tile % tiles_x) * kTileSize + (warp % kWarpsAcross) * kWarpWidth +
          lane % kWarpWidth;
-  p.py = static_cast<int>(p.tile / tiles_x) * kTileSize + (warp / kWarpsAcross) * kWarpHeight +
+  p.py = static_cast<int>(tile / tiles_x) * kTileSize + (warp / kWarpsAcross) * kWarpHeight +
          lane / kWarpWidth;
   p.inside = p.px < width && p.py < height;
   return p;
+}
+
+// Block b renders tile tile_order[b] (row-major when null).
+__device__ __forceinline__ PixelOfTile pixel_of_block(int width, int height,
+                                                      const int32_t* tile_order) {
+  return pixel_of_tile(width, height, tile_order != nullptr ? tile_order[blockIdx.x] : blockIdx.x);
 }
 
 // Whether a pass's NC features in each row of `rows` ([*, n] floats, from column
@@ -73,16 +78,19 @@ __device__ __forceinline__ bool whole_vectors(const float* rows, int n, int f_of
 
 // Thread t stages entry `first + t` of the tile list (t < count); features
 // [f_offset, f_offset + f_count) of the current pass, zero-padded to NC.
-// Returns the warps the entry reaches (its key's low bits, see warps_reached;
-// all of them without keys).
-template <int NC, int Size>
+// Without kChannels only what alpha needs (geom, geom2). Returns the warps
+// the entry reaches (its key's low bits, see warps_reached; all of them
+// without keys).
+template <int NC, int Size, bool kChannels = true>
 __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_t entry, int t,
                                                    int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
-  b.id[t] = g;
   b.geom[t] =
       make_float4(in.means2d[2 * g], in.means2d[2 * g + 1], in.conics[3 * g], in.conics[3 * g + 1]);
   b.geom2[t] = make_float2(in.conics[3 * g + 2], in.opacities[g]);
+  const uint32_t reach = in.entry_keys != nullptr ? in.entry_keys[entry] & kReachMask : kReachMask;
+  if (!kChannels) return reach;
+  b.id[t] = g;
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g + f_offset;
   b.ch[t][0] =
       make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2], in.depths[g]);
@@ -100,16 +108,17 @@ __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_
                       c + 2 < f_count ? f[c + 2] : 0.0f, c + 3 < f_count ? f[c + 3] : 0.0f);
     }
   }
-  return in.entry_keys != nullptr ? in.entry_keys[entry] & kReachMask : kReachMask;
+  return reach;
 }
 
 // Stages entries [first, first + count) of the tile list (count <= Size) and their reach
 // bits; every thread of the block calls it. The caller syncs before reading the batch.
-template <int NC, int Size>
+template <int NC, int Size, bool kChannels = true>
 __device__ __forceinline__ void stage_batch(const BlendInputs& in, int64_t first, int count,
                                             int f_offset, int f_count, Batch<NC, Size>& b) {
   const int t = threadIdx.x, stager = t / 32, lane = t % 32;
-  const uint32_t bits = t < count ? stage_gaussian<NC>(in, first + t, t, f_offset, f_count, b) : 0u;
+  const uint32_t bits =
+      t < count ? stage_gaussian<NC, Size, kChannels>(in, first + t, t, f_offset, f_count, b) : 0u;
   if (stager >= Size / 32) return;  // warp-uniform: this warp stages nothing
 #pragma unroll
   for (int w = 0; w < kWarps; ++w) {

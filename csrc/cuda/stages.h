@@ -8,6 +8,7 @@
 #include <cstdint>
 
 #include "../core/stage_io.h"  // the stage input/output structs are shared
+#include "blend_plan.cuh"
 
 namespace gs3lam::cuda {
 
@@ -99,14 +100,19 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
                  int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* tile_starts,
                  cudaStream_t stream);
 
-// tile_order [n_tiles]: the tiles by decreasing list length, the order the
-// blend kernels take them in, so that the longest tiles start first and the
-// kernels do not end on one long tile started late.
-void order_tiles(int width, int height, const int64_t* tile_starts, int32_t* tile_order,
-                 cudaStream_t stream);
+// The forward blend's work (blend_plan.cuh) from tile_starts, into a plan
+// buffer of blend_plan_layout(n_tiles).words int32: the blocks and what each
+// does, the longest lists split into segments of 4 chunks of at least
+// min_chunk entries (a multiple of 256), and tile_order, the tiles by
+// decreasing list length (the order the backward takes them in, so that the
+// longest start first and the kernel does not end on one started late).
+void plan_blend(int width, int height, const int64_t* tile_starts, int64_t min_chunk,
+                const BlendPlan& plan, cudaStream_t stream);
 
-void blend_forward(int width, int height, const BlendInputs& in, const BlendOutputs& out,
-                   cudaStream_t stream);
+// Floats of the forward blend's scratch (BlendPlan::prefix_T and partials).
+size_t blend_scratch_floats(int n_features);
+void blend_forward(int width, int height, const BlendInputs& in, const BlendPlan& plan,
+                   const BlendOutputs& out, cudaStream_t stream);
 
 // Gradient outputs must be zeroed by the caller (atomics accumulate into them).
 void blend_backward(int width, int height, const BlendInputs& in, const float* transmittance,

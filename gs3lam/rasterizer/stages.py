@@ -8,6 +8,7 @@ validated, contiguous float32 tensors on one device (see ``api.py``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -57,9 +58,13 @@ class TileBins:
     status: int | torch.Tensor
     # CPU only: the blend's packed records, when binning packed them (see bin_gaussians).
     packed: torch.Tensor | None = None
-    # CUDA only: [n_tiles] int32, the tiles longest list first, the order the blend
-    # kernels take them in (so that they do not end on a long tile started last).
+    # CUDA only: [n_tiles] int32, the tiles longest list first, the order the backward
+    # blend takes them in (so that it does not end on a long tile started last); a
+    # view of blend_plan.
     tile_order: torch.Tensor | None = None
+    # CUDA only: int32, the forward blend's work (csrc/cuda/blend_plan.cuh): a block per
+    # tile, or per segment of the longest lists.
+    blend_plan: torch.Tensor | None = None
     # CUDA only: [n_isect] int32 (uint32 bits), each entry's sort key: its tile and which
     # warps of the tile it can reach (csrc/cuda/warp_layout.cuh), read by the blend.
     entry_keys: torch.Tensor | None = None
@@ -175,6 +180,23 @@ def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, int, int, int, i
             scratch.numel() - temp_at)  # fmt: skip
 
 
+# The CUDA forward blend cuts a call's longest tile lists into segments of 4 chunks, each of
+# at least this many entries (a multiple of 256; csrc/cuda/blend_plan.cuh). Tests lower it
+# to split the short lists of small scenes.
+SPLIT_MIN_CHUNK = 256
+
+
+@functools.lru_cache(maxsize=64)
+def _blend_plan_layout(width: int, height: int) -> tuple[int, int]:
+    """int32 words of the CUDA blend plan and where its tile order starts."""
+    return native().blend_plan_layout_cuda(width, height)
+
+
+@functools.lru_cache(maxsize=64)
+def _blend_scratch_floats(n_features: int) -> int:
+    return native().blend_scratch_floats_cuda(n_features)
+
+
 def num_tiles(width: int, height: int) -> int:
     t = native().tile_size
     return ((width + t - 1) // t) * ((height + t - 1) // t)
@@ -277,15 +299,17 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
         temp = more_temp.data_ptr()
     tiles = num_tiles(cam.width, cam.height)
     starts = torch.empty(tiles + 1, dtype=torch.int64, device=dev)
-    order = torch.empty(tiles, dtype=torch.int32, device=dev)
+    plan_words, order_at = _blend_plan_layout(cam.width, cam.height)
+    plan = torch.empty(plan_words, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
         dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
         _ptr(proj.depths), _ptr(proj.radii), depth_order, offsets, cam.width, cam.height,
         n_isect, device_count, *_rows(entries), temp, sort_temp_bytes,
-        _ptr(starts), _ptr(order),
+        _ptr(starts), _ptr(plan), SPLIT_MIN_CHUNK,
     )  # fmt: skip
     return TileBins(sorted_ids=entries[3], tile_starts=starts, intersections=intersections,
-                    status=status, tile_order=order, entry_keys=entries[1])  # fmt: skip
+                    status=status, tile_order=plan[order_at : order_at + tiles],
+                    blend_plan=plan, entry_keys=entries[1])  # fmt: skip
 
 
 def blend(
@@ -306,7 +330,8 @@ def blend(
     size = (w, h) if colors.is_cuda else (w, h, n)
     if colors.is_cuda:  # the status of a call given a capacity: NaN outputs unless zero
         status_ptr = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
-        records = (_ptr(bins.entry_keys), _ptr(bins.tile_order), status_ptr)
+        scratch = torch.empty(_blend_scratch_floats(c), dtype=torch.float32, **kw)
+        records = (_ptr(bins.entry_keys), _ptr(bins.blend_plan), _ptr(scratch), status_ptr)
     else:
         records = (_ptr(packed), bins.packed is not None)
     out = Blended(

@@ -86,8 +86,10 @@ def test_a_call_within_its_capacity_renders_what_one_without_does(device, make):
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("missing", ["one", "half", "all"])  # entries without room
-def test_a_call_over_its_capacity_renders_nan_and_says_why(device, missing):
-    scene = random_scene()
+@pytest.mark.parametrize("make", [random_scene, lambda: single_tile_crowd(6000)],
+                         ids=["random", "crowded_tile"])  # fmt: skip
+def test_a_call_over_its_capacity_renders_nan_and_says_why(device, missing, make):
+    scene = make()
     exact = count_of(scene, device)
     capacity = {"one": exact - 1, "half": exact // 2, "all": 0}[missing]
     out, outs, grads = outputs_and_grads(scene, rasterize_on(device, max_intersections=capacity))

@@ -1,0 +1,114 @@
+"""The CUDA forward blend's split tiles (csrc/cuda/blend_plan.cuh): the longest lists are
+blended in segments by blocks of their own, after prefix blocks took each chunk's
+transmittance. A pixel must stop where it would in one walk, and the result must match
+the CPU and the unsplit blend (marked `cuda`)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+import gs3lam
+from gs3lam.rasterizer import stages
+from gs3lam.rasterizer._native import backends
+
+from .scenes import single_tile_crowd, with_features
+from .test_cuda import compare_cuda_cpu
+
+pytestmark = [
+    pytest.mark.cuda,
+    pytest.mark.skipif(
+        not torch.cuda.is_available() or "cuda" not in backends(),
+        reason="needs an NVIDIA GPU and a gs3lam build with the CUDA backend",
+    ),
+]
+
+# Opacity ranges of a crowd of 6000 on one tile: a pixel that never stops, one that stops
+# somewhere in the middle of the list (in a later segment), and one that stops early.
+OPACITIES = {"faint": (0.01, 0.06), "stops_mid_list": (0.08, 0.2), "opaque": (0.5, 0.9)}
+
+
+def crowd(opacity: str, n: int = 6000, seed: int = 1):
+    scene = single_tile_crowd(n, seed=seed)
+    low, high = OPACITIES[opacity]
+    g = torch.Generator().manual_seed(seed)
+    return replace(scene, opacities=low + (high - low) * torch.rand(n, generator=g))
+
+
+def blend_stages(scene):
+    """Projection, bins and blend of `scene` on the GPU with stages.SPLIT_MIN_CHUNK as it is."""
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    appearance = (s["colors"], s["features"], s["background"])
+    proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam, appearance)
+    bins = stages.bin_gaussians(proj, cam)
+    return bins, stages.blend(proj, bins, s["opacities"], *appearance, cam)
+
+
+def blocks_of(bins) -> int:
+    return int(bins.blend_plan[0])  # BlendPlan::header[0], the forward's work items
+
+
+@pytest.mark.parametrize("opacity", list(OPACITIES))
+@pytest.mark.parametrize("c", [16, 70])  # 70: two channel passes
+def test_split_tiles_match_the_cpu(opacity, c):
+    compare_cuda_cpu(with_features(crowd(opacity), c, seed=c))
+
+
+@pytest.mark.parametrize("opacity", list(OPACITIES))
+def test_split_tiles_blend_as_one_walk_does(monkeypatch, opacity):
+    scene = with_features(crowd(opacity), 16)
+    bins, split = blend_stages(scene)
+    assert blocks_of(bins) > 1 + 4  # one tile: its segments and their prefix chunks
+    monkeypatch.setattr(stages, "SPLIT_MIN_CHUNK", 1 << 20)
+    bins, whole = blend_stages(scene)
+    assert blocks_of(bins) == 1
+    # The transmittance is a product in another order (over chunks), so a pixel whose T
+    # lands on the stop threshold may take one Gaussian more or less.
+    same = split.n_contrib == whole.n_contrib
+    assert same.float().mean() >= 0.99
+    for k in ("color", "features", "depth", "transmittance"):
+        a, b = getattr(split, k), getattr(whole, k)
+        assert torch.allclose(a[same], b[same], rtol=1e-5, atol=1e-6), k
+        assert torch.allclose(a, b, rtol=1e-5, atol=2e-4), k
+
+
+def test_split_tiles_are_deterministic():
+    scene = with_features(crowd("stops_mid_list"), 16)
+    (bins, a), (_, b) = blend_stages(scene), blend_stages(scene)
+    assert blocks_of(bins) > 1
+    for k in ("color", "features", "depth", "transmittance", "n_contrib"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+
+
+def test_split_tiles_replay_in_a_cuda_graph():
+    """A call given a capacity (no host sync) captured once and replayed: the plan's
+    counters start from zero every time."""
+    scene = with_features(crowd("stops_mid_list"), 16)
+    leaves = {k: v.cuda() for k, v in scene.leaves(torch.float32).items()}
+    K = scene.K.cuda()
+
+    def run():
+        return gs3lam.rasterize(
+            leaves["means"], leaves["quats"], leaves["scales"], leaves["opacities"],
+            leaves["colors"], leaves["viewmat"], K, scene.width, scene.height,
+            features=leaves["features"], background=leaves["background"],
+            max_intersections=2 * scene.n,
+        )  # fmt: skip
+
+    eager = run()
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):
+        run()  # warm-up outside the capture
+    torch.cuda.current_stream().wait_stream(side)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        captured = run()
+    for _ in range(3):
+        graph.replay()
+        torch.cuda.synchronize()
+        for k in ("color", "features", "depth", "alpha"):
+            assert torch.equal(getattr(captured, k), getattr(eager, k)), k
