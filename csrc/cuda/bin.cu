@@ -44,9 +44,9 @@ __device__ uint32_t unused_key(int64_t n_tiles) {
 // The Gaussian at depth rank j writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort; none at
 // or past capacity (a call whose count exceeds it fails, see report_kernel).
-__global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t* depth_order,
-                                    const int64_t* offsets, int width, int height, int64_t capacity,
-                                    uint32_t* keys, int32_t* ids) {
+__global__ void emit_entries_kernel(int64_t n, const FootprintRecord* footprints,
+                                    const int32_t* depth_order, const int64_t* offsets, int width,
+                                    int height, int64_t capacity, uint32_t* keys, int32_t* ids) {
   const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (j >= n) return;
   int64_t at = j == 0 ? 0 : offsets[j - 1];
@@ -57,9 +57,10 @@ __global__ void emit_entries_kernel(int64_t n, FootprintInputs in, const int32_t
   if (at >= end) return;
   const int32_t i = depth_order[j];
   const Camera cam = image_camera(width, height);
-  const Sym2 conic{in.conics[3 * i], in.conics[3 * i + 1], in.conics[3 * i + 2]};
-  const Footprint f = footprint(cam, Vec2{in.means2d[2 * i], in.means2d[2 * i + 1]}, conic,
-                                in.opacities[i], in.radii[i]);
+  const FootprintRecord r = footprints[i];
+  const Footprint f = footprint(cam, Vec2{r.mean_conic.x, r.mean_conic.y},
+                                Sym2{r.mean_conic.z, r.mean_conic.w, r.conic_opacity.x},
+                                r.conic_opacity.y, __float_as_int(r.conic_opacity.z));
   const int tiles_x = cam.tiles_x();
   const int64_t n_tiles = static_cast<int64_t>(tiles_x) * cam.tiles_y();
   for_each_tile_xy(f, [&](int tx, int ty) {
@@ -196,7 +197,7 @@ size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
   return bytes;
 }
 
-void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
+void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* depth_order,
                  const int64_t* offsets, int width, int height, int64_t n_isect,
                  const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
                  int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* starts,
@@ -209,7 +210,7 @@ void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_orde
   }
   if (n > 0) {  // none with room for some (a capacity): every slot is unused
     emit_entries_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-        n, in, depth_order, offsets, width, height, n_isect, keys, ids);
+        n, footprints, depth_order, offsets, width, height, n_isect, keys, ids);
     check_launch("tile entries");
   }
   if (device_count != nullptr) {

@@ -76,7 +76,8 @@ void bind_cuda(py::module_& m) {
       [](int device, Ptr stream, int64_t n, Ptr means, Ptr quats, Ptr scales, bool isotropic,
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr viewmat,
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
-         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr sort_keys, Ptr sort_ids, Ptr report) {
+         Ptr depths, Ptr radii, Ptr tiles_touched, Ptr sort_keys, Ptr sort_ids, Ptr footprints,
+         Ptr report) {
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
@@ -85,10 +86,10 @@ void bind_cuda(py::module_& m) {
                                               n_features, as<const float>(background)};
         const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
-        cu::project_forward(g, appearance,
-                            device_camera(viewmat, K, width, height, near_plane, far_plane), out,
-                            {as<uint32_t>(sort_keys), as<int32_t>(sort_ids)},
-                            as<cu::ProjectionReport>(report), as_stream(stream));
+        cu::project_forward(
+            g, appearance, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
+            {as<uint32_t>(sort_keys), as<int32_t>(sort_ids), as<cu::FootprintRecord>(footprints)},
+            as<cu::ProjectionReport>(report), as_stream(stream));
       },
       nogil);
 
@@ -113,17 +114,15 @@ void bind_cuda(py::module_& m) {
   });
   m.def(
       "bin_gaussians_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr means2d, Ptr conics, Ptr opacities, Ptr depths,
-         Ptr radii, Ptr depth_order, Ptr offsets, int width, int height, int64_t n_isect,
-         Ptr device_count, Ptr keys, Ptr keys_sorted, Ptr ids, Ptr ids_sorted, Ptr temp,
-         size_t temp_bytes, Ptr tile_starts, Ptr plan, int64_t min_chunk) {
+      [](int device, Ptr stream, int64_t n, Ptr footprints, Ptr depth_order, Ptr offsets, int width,
+         int height, int64_t n_isect, Ptr device_count, Ptr keys, Ptr keys_sorted, Ptr ids,
+         Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr plan,
+         int64_t min_chunk) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
-        const cu::FootprintInputs fp{as<const float>(means2d), as<const float>(conics),
-                                     as<const float>(opacities), as<const float>(depths),
-                                     as<const int32_t>(radii)};
-        cu::bin_entries(n, fp, as<const int32_t>(depth_order), as<const int64_t>(offsets), width,
-                        height, n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
+        cu::bin_entries(n, as<const cu::FootprintRecord>(footprints),
+                        as<const int32_t>(depth_order), as<const int64_t>(offsets), width, height,
+                        n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
                         as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
                         as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
         cu::plan_blend(width, height, as<const int64_t>(tile_starts), min_chunk,

@@ -45,7 +45,7 @@ __device__ int32_t input_status(int64_t i, const GaussianInputs& g, const Appear
 
 __global__ void __launch_bounds__(kThreads)
     project_forward_kernel(GaussianInputs g, AppearanceInputs appearance, DeviceCamera dcam,
-                           ProjectOutputs out, DepthSortInputs sort_in, ProjectionReport* report) {
+                           ProjectOutputs out, BinningInputs binning, ProjectionReport* report) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   const int32_t bad = input_status(i, g, appearance, dcam);
   if (bad) atomicOr(&report->status, bad);  // rare: no contention in practice
@@ -53,8 +53,15 @@ __global__ void __launch_bounds__(kThreads)
   if (i < g.n) {
     project_one(g, load_camera(dcam), out, i);
     touched = static_cast<unsigned long long>(out.tiles_touched[i]);
-    sort_in.keys[i] = touched > 0 ? depth_key_bits(out.depths[i]) : kCulledDepthKey;
-    sort_in.ids[i] = static_cast<int32_t>(i);
+    binning.keys[i] = touched > 0 ? depth_key_bits(out.depths[i]) : kCulledDepthKey;
+    binning.ids[i] = static_cast<int32_t>(i);
+    if (touched > 0) {
+      const float* m = out.means2d + 2 * i;
+      const float* c = out.conics + 3 * i;
+      binning.footprints[i] = {
+          make_float4(m[0], m[1], c[0], c[1]),
+          make_float4(c[2], g.opacities[i], __int_as_float(out.radii[i]), 0.f)};
+    }
   }
   // The intersection count: one atomic per block.
   using Sum = cub::BlockReduce<unsigned long long, kThreads>;
@@ -90,12 +97,11 @@ __global__ void project_backward_kernel(GaussianInputs g, DeviceCamera dcam, con
 
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
                      const DeviceCamera& cam, const ProjectOutputs& out,
-                     const DepthSortInputs& sort_in, ProjectionReport* report,
-                     cudaStream_t stream) {
+                     const BinningInputs& binning, ProjectionReport* report, cudaStream_t stream) {
   cudaMemsetAsync(report, 0, sizeof(ProjectionReport), stream);
   // At least one block, so the camera is checked even for N = 0.
   const int blocks = g.n > 0 ? blocks_for(g.n, kThreads) : 1;
-  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, appearance, cam, out, sort_in, report);
+  project_forward_kernel<<<blocks, kThreads, 0, stream>>>(g, appearance, cam, out, binning, report);
   check_launch("projection");
 }
 

@@ -42,24 +42,35 @@ struct ProjectionReport {
 };
 static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
 
-// The depth sort's input, which the projection writes as it goes (saving a pass
-// over the Gaussians): keys [N], the depth's bits (kCulledDepthKey, after every
-// depth, for a Gaussian that touches no tile), and ids [N] = 0, 1, ..., N - 1.
-struct DepthSortInputs {
+// What tile emission reads of a Gaussian that touches a tile (core/bin.h
+// footprint), in one 32-byte sector: emission takes the Gaussians in depth
+// order, where separate arrays would cost a scattered sector each.
+struct alignas(16) FootprintRecord {
+  float4 mean_conic;     // mean2d x, y, conic a, b
+  float4 conic_opacity;  // conic c, opacity, radius (int bits), unused
+};
+
+// What the projection writes for binning as it goes (saving passes over the
+// Gaussians): the depth sort's keys [N], the depth's bits (kCulledDepthKey,
+// after every depth, for a Gaussian that touches no tile), and ids [N] = 0,
+// 1, ..., N - 1; and footprints [N], written for the Gaussians that touch a
+// tile only.
+struct BinningInputs {
   uint32_t* keys;
   int32_t* ids;
+  FootprintRecord* footprints;
 };
 constexpr uint32_t kCulledDepthKey = 0xffffffffu;
 
 // report: zeroed, then written by the kernel.
 void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance,
                      const DeviceCamera& cam, const ProjectOutputs& out,
-                     const DepthSortInputs& sort_in, ProjectionReport* report, cudaStream_t stream);
+                     const BinningInputs& binning, ProjectionReport* report, cudaStream_t stream);
 
 // The Gaussians by depth (stable, so equal depths stay in index order; culled
 // ones last) into depth_order [N], and offsets [N]: the inclusive prefix sum
 // of their tiles_touched in that order. keys, ids: the projection's
-// DepthSortInputs (left as they are); keys_sorted: [N] scratch.
+// BinningInputs (left as they are); keys_sorted: [N] scratch.
 // temp: scratch of presort_temp_bytes(n) bytes.
 // capacity -1: the projection's report comes to the host (the call's one
 // sync) and is returned; the copy is queued before the sort, so the host
@@ -76,15 +87,6 @@ PresortReport presort(int64_t n, const int64_t* tiles_touched, int64_t capacity,
                       const int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
                       size_t temp_bytes, cudaStream_t stream);
 
-// What decides the tiles of a Gaussian (core/bin.h footprint).
-struct FootprintInputs {
-  const float* means2d;    // [N, 2]
-  const float* conics;     // [N, 3]
-  const float* opacities;  // [N]
-  const float* depths;     // [N]
-  const int32_t* radii;    // [N]
-};
-
 // After it: every (tile, Gaussian) entry emitted in depth order, stably
 // sorted by tile into ids_sorted [n_isect] and keys_sorted [n_isect] (tile id
 // << kReachBits | the warps the entry reaches, warp_layout.cuh: the blend's
@@ -94,7 +96,7 @@ struct FootprintInputs {
 // capacity and *device_count the count (ProjectionReport::intersections, on the
 // device): the entries past it are unused, those past the capacity dropped.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
-void bin_entries(int64_t n, const FootprintInputs& in, const int32_t* depth_order,
+void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* depth_order,
                  const int64_t* offsets, int width, int height, int64_t n_isect,
                  const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
                  int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* tile_starts,

@@ -148,36 +148,38 @@ def project(
         _ptr(out.tiles_touched),
     )  # fmt: skip
     if cuda:
-        keys, _, ids, *_ = _presort_parts(out.presort, n)
-        args = (*args, keys, ids, _ptr(out.report))
+        keys, _, ids, _, _, footprints, *_ = _presort_parts(out.presort, n)
+        args = (*args, keys, ids, footprints, _ptr(out.report))
     else:
         args = (*args, _ptr(out.tile_sets))
     _launch("project_forward", means, *args)
     return out
 
 
-def _presort_layout(n: int) -> tuple[int, int]:
-    """Byte offsets in the depth sort's scratch of the prefix sums and of CUB's temporary
-    storage. Before them: keys (uint32 bits) in and out, ids (iota, then the depth order)
-    in and out, N each; every part 256-byte aligned, as CUB wants its storage."""
+def _presort_layout(n: int) -> tuple[int, int, int]:
+    """Byte offsets in the depth sort's scratch of the prefix sums, of the footprint records
+    (32 bytes each, csrc/cuda/stages.h FootprintRecord) and of CUB's temporary storage.
+    Before them: keys (uint32 bits) in and out, ids (iota, then the depth order) in and out,
+    N each; every part 256-byte aligned, as CUB wants its storage."""
     offsets_at = _aligned(16 * n)
-    return offsets_at, _aligned(offsets_at + 8 * n)
+    footprints_at = _aligned(offsets_at + 8 * n)
+    return offsets_at, footprints_at, _aligned(footprints_at + 32 * n)
 
 
 def _presort_scratch(n: int, device: torch.device) -> torch.Tensor:
     """The depth sort's scratch in one allocation (_presort_layout). The projection writes
-    the keys and ids in."""
+    the keys, ids and footprint records in."""
     temp_bytes = max(1, native().presort_temp_bytes_cuda(n))
-    return torch.empty(_presort_layout(n)[1] + temp_bytes, dtype=torch.uint8, device=device)
+    return torch.empty(_presort_layout(n)[-1] + temp_bytes, dtype=torch.uint8, device=device)
 
 
-def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, int, int, int, int, int, int]:
-    """Pointers into _presort_scratch: keys in, keys out, ids in, depth order, offsets, CUB's
-    temporary storage, and that storage's size in bytes."""
+def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, ...]:
+    """Pointers into _presort_scratch: keys in, keys out, ids in, depth order, offsets,
+    footprint records, CUB's temporary storage, and that storage's size in bytes."""
     base = scratch.data_ptr()
-    offsets_at, temp_at = _presort_layout(n)
-    return (base, base + 4 * n, base + 8 * n, base + 12 * n, base + offsets_at, base + temp_at,
-            scratch.numel() - temp_at)  # fmt: skip
+    offsets_at, footprints_at, temp_at = _presort_layout(n)
+    return (base, base + 4 * n, base + 8 * n, base + 12 * n, base + offsets_at,
+            base + footprints_at, base + temp_at, scratch.numel() - temp_at)  # fmt: skip
 
 
 # The CUDA forward blend cuts a call's longest tile lists into segments of 4 chunks, each of
@@ -274,7 +276,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     c, dev = native(), proj.means2d.device
     n = proj.means2d.shape[0]
     stream = cuda_stream(dev)
-    keys_in, keys_out, ids_in, depth_order, offsets, temp, temp_bytes = _presort_parts(
+    keys_in, keys_out, ids_in, depth_order, offsets, footprints, temp, temp_bytes = _presort_parts(
         proj.presort, n
     )
     n_isect, status = c.presort_cuda(
@@ -302,8 +304,7 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     plan_words, order_at = _blend_plan_layout(cam.width, cam.height)
     plan = torch.empty(plan_words, dtype=torch.int32, device=dev)
     c.bin_gaussians_cuda(
-        dev.index, stream, n, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.opacities),
-        _ptr(proj.depths), _ptr(proj.radii), depth_order, offsets, cam.width, cam.height,
+        dev.index, stream, n, footprints, depth_order, offsets, cam.width, cam.height,
         n_isect, device_count, *_rows(entries), temp, sort_temp_bytes,
         _ptr(starts), _ptr(plan), SPLIT_MIN_CHUNK,
     )  # fmt: skip
