@@ -62,6 +62,15 @@ __device__ BlendWork blend_work(const BlendPlan& plan, const int64_t* tile_start
   return w;
 }
 
+// Alpha of staged entry k at pixel (px, py): one definition for every kind of
+// block, so that prefix and segment blocks agree to the bit.
+template <int NC>
+__device__ __forceinline__ float staged_alpha(const Batch<NC>& b, int k, float px, float py) {
+  const float4 g = b.geom[k];
+  const float2 g2 = b.geom2[k];
+  return gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
+}
+
 // A prefix block: the product of (1 - alpha) over its chunk for each pixel,
 // as a segment block walking it computes it, down to below kTransmittanceMin
 // at most. Then it counts itself done for the segments waiting on it.
@@ -82,10 +91,7 @@ __device__ void blend_prefix(int width, int height, const BlendInputs& in, const
     for (int word = 0; 32 * word < count && !done; ++word) {
       for (uint32_t todo = batch.reach[warp][word]; todo != 0u && !done; todo &= todo - 1u) {
         const int k = 32 * word + __ffs(todo) - 1;
-        const float4 g = batch.geom[k];
-        const float2 g2 = batch.geom2[k];
-        const float alpha =
-            gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
+        const float alpha = staged_alpha(batch, k, px, py);
         if (alpha == 0.0f) continue;
         T = T * (1.0f - alpha);
         done = T < kTransmittanceMin;
@@ -232,10 +238,7 @@ __device__ void blend_entries(const BlendInputs& in, const BlendWork& work, cons
     for (int word = 0; 32 * word < count && !done; ++word) {
       for (uint32_t todo = batch.reach[warp][word]; todo != 0u && !done; todo &= todo - 1u) {
         const int k = 32 * word + __ffs(todo) - 1;
-        const float4 g = batch.geom[k];
-        const float2 g2 = batch.geom2[k];
-        const float alpha =
-            gaussian_alpha(g2.y, gaussian_power(Sym2{g.z, g.w, g2.x}, px - g.x, py - g.y)).alpha;
+        const float alpha = staged_alpha(batch, k, px, py);
         if (alpha == 0.0f) continue;
         const float next_chunk_T = T_chunk * (1.0f - alpha);
         const float next_T = kSplit ? T_enter * next_chunk_T : next_chunk_T;
