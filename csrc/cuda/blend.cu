@@ -8,6 +8,8 @@ namespace gs3lam::cuda {
 namespace {
 
 static_assert(kPlanPixels == kBlockPixels, "the plan's slots hold a value per thread");
+static_assert(kChunkGranule % batch_size<0>() == 0 && kChunkGranule % batch_size<64>() == 0,
+              "a chunk starts at a batch start");
 
 // A call whose inputs or intersection capacity failed (BlendInputs::status):
 // NaN outputs, no contributors.
@@ -107,7 +109,8 @@ __device__ void blend_prefix(int width, int height, const BlendInputs& in, const
 }
 
 // A segment block past the first: waits for the tile's prefix blocks (earlier
-// in the grid, so running or done), then returns T in front of its segment.
+// in the grid, so running or done: blocks start in grid order, as CUB's
+// single-pass scans also assume), then returns T in front of its segment.
 __device__ float transmittance_before(const BlendPlan& plan, const BlendWork& work) {
   const SplitTile& split = plan.splits[work.split];
   if (threadIdx.x == 0) {
@@ -266,11 +269,11 @@ __device__ void blend_entries(const BlendInputs& in, const BlendWork& work, cons
 // One block per work item, one thread per pixel; the list's Gaussians are
 // staged in shared memory batch by batch, and each warp walks those that can
 // reach its pixels front to back.
-// Four blocks an SM (two for 64 channels), as when the kernel blended whole
-// tiles only: the segment paths would otherwise take registers the hot loop
-// does not need.
+// The blocks an SM the kernel had when it blended whole tiles only (4 up to 16
+// channels, 3 at 32, 2 at 64): the segment paths would otherwise take
+// registers the whole-tile loop does not need.
 template <int NC>
-__global__ void __launch_bounds__(kBlockPixels, NC >= 64 ? 2 : 4)
+__global__ void __launch_bounds__(kBlockPixels, NC >= 64 ? 2 : (NC >= 32 ? 3 : 4))
     blend_forward_kernel(int width, int height, BlendInputs in, BlendOutputs out, BlendPlan plan,
                          int f_offset, int f_count, bool write_base) {
   __shared__ Batch<NC> batch;

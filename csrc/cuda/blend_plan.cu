@@ -67,12 +67,14 @@ __global__ void __launch_bounds__(kThreads)
   atomicMax(&longest, mine);
 
   // The chunk length: the first choice whose split tiles fit the plan's bounds.
-  const int64_t wanted = min(max(min_chunk, starts[n_tiles] / kChunksPerCall), int64_t{1} << 16);
-  const int64_t first_chunk = (wanted + kChunkGranule - 1) / kChunkGranule * kChunkGranule;
+  const int64_t wanted =
+      min(max(max(min_chunk, int64_t{kChunkGranule}), starts[n_tiles] / kChunksPerCall),
+          int64_t{1} << 16);
+  const int64_t base_chunk = (wanted + kChunkGranule - 1) / kChunkGranule * kChunkGranule;
   for (int t = threadIdx.x; t < n_tiles; t += kThreads) {  // few tiles are long
     const int l = length(t);
     for (int i = 0; i < kChunkChoices; ++i) {
-      const SplitShape shape = split_shape(l, first_chunk << i);
+      const SplitShape shape = split_shape(l, base_chunk << i);
       if (shape.segments == 0) break;  // nor with longer chunks
       atomicAdd(&choice_segments[i], shape.segments);
       atomicAdd(&choice_prefixes[i], shape.prefix_chunks());
@@ -83,7 +85,7 @@ __global__ void __launch_bounds__(kThreads)
   for (int i = kChunkChoices - 1; i >= 0; --i)
     if (choice_segments[i] <= kMaxSegments && choice_prefixes[i] <= kMaxPrefixChunks) choice = i;
   const bool splits_some = choice < kChunkChoices;
-  const int chunk = splits_some ? static_cast<int>(first_chunk << choice) : 0;
+  const int chunk = splits_some ? static_cast<int>(base_chunk << choice) : 0;
   const int n_prefix = splits_some ? choice_prefixes[choice] : 0;
   const Buckets bucket(longest);
   const auto shape_of = [&](int l) {

@@ -8,12 +8,15 @@
 // grid) take the product of (1 - alpha) over each chunk but the last
 // segment's; a segment block waits for them, then blends with T starting at
 // the product of the chunks before it. Every block of a split tile also
-// restarts its running product at each chunk start, so its T is, bit for
-// bit, the one the prefix blocks compose: a pixel stops (T below
-// kTransmittanceMin) in the same place whichever block reaches it (against
-// one unbroken walk, T differs in rounding only). The last segment block of a
-// tile to finish sums the segments' colours in order, so the result does not
-// depend on which block that is.
+// restarts its running product at each chunk start, so its T is, bit for bit,
+// the one the prefix blocks compose: a pixel stops (T below kTransmittanceMin)
+// in the same place whichever block reaches it (against one unbroken walk, T
+// differs in rounding only). That holds as long as every walk computes alpha
+// alike: they share staged_alpha (blend.cu), whose PTX is the same in each;
+// should ptxas fuse it differently in one, a pixel whose T meets the threshold
+// could take one entry more or less. The last segment block of a tile to
+// finish sums the segments' colours in order, so the result does not depend on
+// which block that is.
 #pragma once
 
 #include <cuda_runtime.h>
@@ -66,13 +69,16 @@ GS3LAM_HD constexpr int32_t split_code(int split, int index, bool prefix) {
 }
 static_assert(kMaxPrefixChunks <= (1 << (kSplitShift - 1)) && kMaxSegments <= kMaxPrefixChunks,
               "a chunk or segment index fits its bits");
+static_assert((int64_t{kMaxSplitTiles} << kSplitShift) <= INT32_MAX, "a code is a positive int32");
 
 // The plan in one int32 buffer (blend_plan_layout) and the blend's float
 // scratch (blend_scratch_floats).
 struct BlendPlan {
-  int32_t* header;      // [2]: the items of the call, the chunk length
-  SplitTile* splits;    // [kMaxSplitTiles]
-  int32_t* counters;    // [2 kMaxSplitTiles]: per split tile, prefix blocks done, segments done
+  int32_t* header;    // [4]: the items of the call, the chunk length, unused, unused
+  SplitTile* splits;  // [kMaxSplitTiles]
+  // [2 kMaxSplitTiles]: per split tile, prefix blocks done, segments done. So a
+  // plan serves one blend at a time (one stream), as rasterize() uses it.
+  int32_t* counters;
   int2* items;          // [max_items]: prefix chunks first, then the rest longest first
   int32_t* tile_order;  // [n_tiles]: the tiles longest list first (the backward's order)
   float* prefix_T;      // [kMaxPrefixChunks][kPlanPixels]

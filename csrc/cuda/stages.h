@@ -104,10 +104,11 @@ void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* de
 
 // The forward blend's work (blend_plan.cuh) from tile_starts, into a plan
 // buffer of blend_plan_layout(n_tiles).words int32: the blocks and what each
-// does, the longest lists split into segments of 4 chunks of at least
-// min_chunk entries (a multiple of 256), and tile_order, the tiles by
-// decreasing list length (the order the backward takes them in, so that the
-// longest start first and the kernel does not end on one started late).
+// does, the longest lists split into segments of at most 4 chunks of at least
+// min_chunk entries (rounded up to a multiple of 256, at most 65536), and
+// tile_order, the tiles by decreasing list length (the order the backward
+// takes them in, so that the longest start first and the kernel does not end
+// on one started late).
 void plan_blend(int width, int height, const int64_t* tile_starts, int64_t min_chunk,
                 const BlendPlan& plan, cudaStream_t stream);
 

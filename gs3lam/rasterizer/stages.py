@@ -63,7 +63,8 @@ class TileBins:
     # view of blend_plan.
     tile_order: torch.Tensor | None = None
     # CUDA only: int32, the forward blend's work (csrc/cuda/blend_plan.cuh): a block per
-    # tile, or per segment of the longest lists.
+    # tile, or per segment of the longest lists. Its counters serve one blend at a time:
+    # do not blend the same bins on two streams at once.
     blend_plan: torch.Tensor | None = None
     # CUDA only: [n_isect] int32 (uint32 bits), each entry's sort key: its tile and which
     # warps of the tile it can reach (csrc/cuda/warp_layout.cuh), read by the blend.
@@ -182,9 +183,9 @@ def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, ...]:
             base + footprints_at, base + temp_at, scratch.numel() - temp_at)  # fmt: skip
 
 
-# The CUDA forward blend cuts a call's longest tile lists into segments of 4 chunks, each of
-# at least this many entries (a multiple of 256; csrc/cuda/blend_plan.cuh). Tests lower it
-# to split the short lists of small scenes.
+# The CUDA forward blend cuts a call's longest tile lists into segments of at most 4 chunks,
+# a chunk at least this many entries (and the call's entries / 8192; rounded up to a multiple
+# of 256, at most 65536; csrc/cuda/blend_plan.cuh). Tests raise it to switch splitting off.
 SPLIT_MIN_CHUNK = 256
 
 

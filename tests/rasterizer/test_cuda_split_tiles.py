@@ -30,8 +30,8 @@ pytestmark = [
 OPACITIES = {"faint": (0.01, 0.06), "stops_mid_list": (0.08, 0.2), "opaque": (0.5, 0.9)}
 
 
-def crowd(opacity: str, n: int = 6000, seed: int = 1):
-    scene = single_tile_crowd(n, seed=seed)
+def crowd(opacity: str, n: int = 6000, seed: int = 1, size: int = 16):
+    scene = single_tile_crowd(n, seed=seed, size=size)
     low, high = OPACITIES[opacity]
     g = torch.Generator().manual_seed(seed)
     return replace(scene, opacities=low + (high - low) * torch.rand(n, generator=g))
@@ -55,6 +55,15 @@ def blocks_of(bins) -> int:
 @pytest.mark.parametrize("c", [16, 70])  # 70: two channel passes
 def test_split_tiles_match_the_cpu(opacity, c):
     compare_cuda_cpu(with_features(crowd(opacity), c, seed=c))
+
+
+@pytest.mark.parametrize("c", [0, 32])
+def test_many_split_tiles_match_the_cpu(c):
+    """4 tiles of about 4000 entries each: every one split, each with its own slots."""
+    scene = with_features(crowd("stops_mid_list", n=16_000, size=32), c, seed=c)
+    bins, _ = blend_stages(scene)
+    assert blocks_of(bins) > 4 * 3
+    compare_cuda_cpu(scene)
 
 
 @pytest.mark.parametrize("opacity", list(OPACITIES))
