@@ -24,6 +24,12 @@ constexpr float kTransmittanceMin = 1e-4f;  // a pixel stops before T falls belo
 constexpr float kFrustumMargin = 0.15f;     // x/z, y/z clamp: image extent + 15 % per side
 constexpr int kTileSize = 16;               // tiles of 16 x 16 pixels
 
+// Tiles of a width x height image.
+GS3LAM_HD int64_t tile_count(int width, int height) {
+  return static_cast<int64_t>((width + kTileSize - 1) / kTileSize) *
+         ((height + kTileSize - 1) / kTileSize);
+}
+
 struct Vec2 {
   float x, y;
 };

@@ -102,11 +102,6 @@ __global__ void tile_starts_kernel(int64_t n_isect, int64_t n_tiles, const uint3
     for (int64_t t = tile + 1; t <= n_tiles; ++t) starts[t] = n_isect;
 }
 
-int64_t tile_count(int width, int height) {
-  return static_cast<int64_t>((width + kTileSize - 1) / kTileSize) *
-         ((height + kTileSize - 1) / kTileSize);
-}
-
 // The key bits the tile sort orders on: ids 0 to n_tiles, the unused-slot id
 // included, above the reach bits.
 int tile_bits(int width, int height) {

@@ -21,11 +21,6 @@ using gs3lam::bind::ssim_images;
 
 namespace {
 
-int64_t tile_count(int width, int height) {
-  constexpr int t = gs3lam::kTileSize;
-  return static_cast<int64_t>((width + t - 1) / t) * ((height + t - 1) / t);
-}
-
 cudaStream_t as_stream(Ptr s) {
   return reinterpret_cast<cudaStream_t>(s);
 }
@@ -125,13 +120,14 @@ void bind_cuda(py::module_& m) {
                         n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
                         as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
                         as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
-        cu::plan_blend(width, height, as<const int64_t>(tile_starts), min_chunk,
-                       cu::blend_plan_at(as<int32_t>(plan), tile_count(width, height), nullptr), s);
+        cu::plan_blend(
+            width, height, as<const int64_t>(tile_starts), min_chunk,
+            cu::blend_plan_at(as<int32_t>(plan), gs3lam::tile_count(width, height), nullptr), s);
       },
       nogil);
 
   m.def("blend_plan_layout_cuda", [](int width, int height) {
-    const cu::BlendPlanLayout l = cu::blend_plan_layout(tile_count(width, height));
+    const cu::BlendPlanLayout l = cu::blend_plan_layout(gs3lam::tile_count(width, height));
     return std::make_pair(l.words, l.order_offset);
   });
   m.def("blend_scratch_floats_cuda",
@@ -152,10 +148,10 @@ void bind_cuda(py::module_& m) {
                          background, sorted_ids, tile_starts);
         in.entry_keys = as<const uint32_t>(entry_keys);
         in.status = as<const int32_t>(status);
-        cu::blend_forward(
-            width, height, in,
-            cu::blend_plan_at(as<int32_t>(plan), tile_count(width, height), as<float>(scratch)),
-            out, as_stream(stream));
+        cu::blend_forward(width, height, in,
+                          cu::blend_plan_at(as<int32_t>(plan), gs3lam::tile_count(width, height),
+                                            as<float>(scratch)),
+                          out, as_stream(stream));
       },
       nogil);
 

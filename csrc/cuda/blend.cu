@@ -295,6 +295,8 @@ __global__ void __launch_bounds__(kBlockPixels, NC >= 64 ? 2 : (NC >= 32 ? 3 : 4
   } else {
     const float T_enter = work.index > 0 ? transmittance_before(plan, work) : 1.0f;
     blend_entries<NC, true>(in, work, pix, T_enter, f_offset, f_count, batch, r);
+    // The work item read again rather than kept live through the walk: ptxas
+    // spills more (at every NC) when it is.
     if (!merge_segments<NC>(plan, blend_work(plan, in.tile_starts), T_enter >= kTransmittanceMin,
                             r))
       return;
@@ -313,9 +315,7 @@ size_t blend_scratch_floats(int n_features) {
 
 void blend_forward(int width, int height, const BlendInputs& in, const BlendPlan& plan,
                    const BlendOutputs& out, cudaStream_t stream) {
-  const int64_t tiles = static_cast<int64_t>((width + kTileSize - 1) / kTileSize) *
-                        ((height + kTileSize - 1) / kTileSize);
-  const auto blocks = static_cast<unsigned>(blend_plan_max_items(tiles));
+  const auto blocks = static_cast<unsigned>(blend_plan_max_items(tile_count(width, height)));
   const int C = in.n_features;
   // Channel passes; the first also writes colour, depth and transmittance.
   for (int f_offset = 0; f_offset == 0 || f_offset < C; f_offset += kMaxChannelsPerPass) {

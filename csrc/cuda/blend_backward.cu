@@ -200,7 +200,7 @@ __global__ void __launch_bounds__(kBlockPixels)
 void blend_backward(int width, int height, const BlendInputs& in, const float* transmittance,
                     const int32_t* n_contrib, const BlendGradients& up,
                     const BlendInputGradients& out, cudaStream_t stream) {
-  const int tiles = ((width + kTileSize - 1) / kTileSize) * ((height + kTileSize - 1) / kTileSize);
+  const auto tiles = static_cast<unsigned>(tile_count(width, height));
   const int C = in.n_features;
   for (int f_offset = 0; f_offset == 0 || f_offset < C; f_offset += kMaxChannelsPerPass) {
     const int f_count = C - f_offset < kMaxChannelsPerPass ? C - f_offset : kMaxChannelsPerPass;

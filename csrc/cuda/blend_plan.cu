@@ -143,10 +143,8 @@ __global__ void __launch_bounds__(kThreads)
 
 void plan_blend(int width, int height, const int64_t* tile_starts, int64_t min_chunk,
                 const BlendPlan& plan, cudaStream_t stream) {
-  const int64_t n_tiles = static_cast<int64_t>((width + kTileSize - 1) / kTileSize) *
-                          ((height + kTileSize - 1) / kTileSize);
-  plan_blend_kernel<<<1, kThreads, 0, stream>>>(static_cast<int>(n_tiles), tile_starts, min_chunk,
-                                                plan);
+  plan_blend_kernel<<<1, kThreads, 0, stream>>>(static_cast<int>(tile_count(width, height)),
+                                                tile_starts, min_chunk, plan);
   check_launch("blend plan");
 }
 

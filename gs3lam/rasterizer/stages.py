@@ -40,7 +40,7 @@ class Projection:
     # intersection count in [1]; read by binning in one transfer (or left on the device).
     report: torch.Tensor | None = None
     # CUDA only: uint8, the depth sort's scratch (see _presort_scratch), its input
-    # keys and ids written by the projection.
+    # keys and ids and tile emission's footprint records written by the projection.
     presort: torch.Tensor | None = None
     # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
     # binning need not walk the footprints again.
