@@ -107,6 +107,10 @@ struct BlendInputs {
   const float* background;  // [3]
   const int32_t* sorted_ids;
   const int64_t* tile_starts;
+  // CUDA: [N, 8], what the blends stage of a Gaussian that touches a tile, in
+  // one 32-byte record (cuda/stages.h FootprintRecord): its mean2d, conic and
+  // depth and the opacity it was projected with. Unused by the CPU.
+  const float* records = nullptr;
   // CUDA: [n_isect], each entry's sort key: its tile id above the bits of the
   // warps of the tile it can reach (cuda/warp_layout.cuh); null: every warp
   // walks every entry. Unused by the CPU.

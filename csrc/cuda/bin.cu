@@ -154,33 +154,36 @@ ReportReadback& report_readback() {
   return r;
 }
 
-PresortReport presort(int64_t n, const int64_t* tiles_touched, int64_t capacity,
-                      ProjectionReport* report, const uint32_t* keys, uint32_t* keys_sorted,
-                      const int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
-                      size_t temp_bytes, cudaStream_t stream) {
-  ReportReadback* readback = nullptr;
+void presort(int64_t n, const int64_t* tiles_touched, int64_t capacity, ProjectionReport* report,
+             const uint32_t* keys, uint32_t* keys_sorted, const int32_t* ids, int32_t* depth_order,
+             int64_t* offsets, void* temp, size_t temp_bytes, cudaStream_t stream) {
   if (capacity < 0) {  // queued first: the host waits for the projection, not the sort
-    readback = &report_readback();
-    check_call(cudaMemcpyAsync(readback->host, report, sizeof(ProjectionReport),
+    ReportReadback& readback = report_readback();
+    check_call(cudaMemcpyAsync(readback.host, report, sizeof(ProjectionReport),
                                cudaMemcpyDeviceToHost, stream),
                "intersection count");
-    check_call(cudaEventRecord(readback->copied, stream), "intersection count");
+    check_call(cudaEventRecord(readback.copied, stream), "intersection count");
   }
   if (n > 0) {
-    cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, depth_order, n, 0, 32,
-                                    stream);
+    check_call(cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids,
+                                               depth_order, n, 0, 32, stream),
+               "depth sort");
     check_launch("depth sort");
-    cub::DeviceScan::InclusiveSum(temp, temp_bytes, ranked_counts(tiles_touched, depth_order),
-                                  offsets, n, stream);
+    check_call(cub::DeviceScan::InclusiveSum(
+                   temp, temp_bytes, ranked_counts(tiles_touched, depth_order), offsets, n, stream),
+               "prefix sum");
     check_launch("prefix sum");
   }
-  if (readback == nullptr) {  // the caller reads the report later, if at all
+  if (capacity >= 0) {  // the caller reads the report later, if at all
     overflow_kernel<<<1, 1, 0, stream>>>(capacity, report);
     check_launch("intersection count");
-    return {-1, 0};
   }
-  check_call(cudaEventSynchronize(readback->copied), "intersection count");
-  return {readback->host->intersections, readback->host->status};
+}
+
+PresortReport read_report() {
+  ReportReadback& readback = report_readback();
+  check_call(cudaEventSynchronize(readback.copied), "intersection count");
+  return {readback.host->intersections, readback.host->status};
 }
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
@@ -213,8 +216,10 @@ void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* de
         n_isect, device_count, n_tiles, keys, ids);
     check_launch("unused entries");
   }
-  cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, ids_sorted, n_isect,
-                                  kReachBits, kReachBits + tile_bits(width, height), stream);
+  check_call(
+      cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, ids_sorted, n_isect,
+                                      kReachBits, kReachBits + tile_bits(width, height), stream),
+      "tile sort");
   check_launch("tile sort");
   tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(n_isect, n_tiles,
                                                                              keys_sorted, starts);

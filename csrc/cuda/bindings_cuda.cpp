@@ -95,11 +95,17 @@ void bind_cuda(py::module_& m) {
          Ptr keys, Ptr keys_sorted, Ptr ids, Ptr depth_order, Ptr offsets, Ptr temp,
          size_t temp_bytes) {
         DeviceGuard guard(device);
-        const cu::PresortReport r =
-            cu::presort(n, as<const int64_t>(tiles_touched), capacity,
-                        as<cu::ProjectionReport>(report), as<const uint32_t>(keys),
-                        as<uint32_t>(keys_sorted), as<const int32_t>(ids), as<int32_t>(depth_order),
-                        as<int64_t>(offsets), as<void>(temp), temp_bytes, as_stream(stream));
+        cu::presort(n, as<const int64_t>(tiles_touched), capacity, as<cu::ProjectionReport>(report),
+                    as<const uint32_t>(keys), as<uint32_t>(keys_sorted), as<const int32_t>(ids),
+                    as<int32_t>(depth_order), as<int64_t>(offsets), as<void>(temp), temp_bytes,
+                    as_stream(stream));
+      },
+      nogil);
+  m.def(
+      "read_report_cuda",
+      [](int device) {
+        DeviceGuard guard(device);
+        const cu::PresortReport r = cu::read_report();
         return std::make_pair(r.n_isect, r.status);
       },
       nogil);
@@ -135,10 +141,10 @@ void bind_cuda(py::module_& m) {
   m.def(
       "blend_forward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
-         Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr plan, Ptr scratch, Ptr status,
-         Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance, Ptr out_n_contrib,
-         Ptr out_alpha) {
+         Ptr radii, Ptr records, Ptr opacities, Ptr colors, Ptr features, int n_features,
+         Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr plan, Ptr scratch,
+         Ptr status, Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance,
+         Ptr out_n_contrib, Ptr out_alpha) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color),       as<float>(out_features),
                                        as<float>(out_depth),       as<float>(out_transmittance),
@@ -146,6 +152,7 @@ void bind_cuda(py::module_& m) {
         gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
+        in.records = as<const float>(records);
         in.entry_keys = as<const uint32_t>(entry_keys);
         in.status = as<const int32_t>(status);
         cu::blend_forward(width, height, in,
@@ -158,11 +165,11 @@ void bind_cuda(py::module_& m) {
   m.def(
       "blend_backward_cuda",
       [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
-         Ptr radii, Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background,
-         Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order, Ptr transmittance,
-         Ptr n_contrib, Ptr up_color, Ptr up_features, Ptr up_depth, Ptr up_alpha, Ptr d_means2d,
-         Ptr d_conics, Ptr d_depths, Ptr d_opacities, Ptr d_colors, Ptr d_features,
-         Ptr d_background, bool geometry_only) {
+         Ptr radii, Ptr records, Ptr opacities, Ptr colors, Ptr features, int n_features,
+         Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order,
+         Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features, Ptr up_depth,
+         Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities, Ptr d_colors,
+         Ptr d_features, Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
         const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
                                         as<const float>(up_depth), as<const float>(up_alpha)};
@@ -173,6 +180,7 @@ void bind_cuda(py::module_& m) {
         gs3lam::BlendInputs in =
             blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
                          background, sorted_ids, tile_starts);
+        in.records = as<const float>(records);
         in.entry_keys = as<const uint32_t>(entry_keys);
         in.tile_order = as<const int32_t>(tile_order);
         cu::blend_backward(width, height, in, as<const float>(transmittance),

@@ -85,15 +85,15 @@ template <int NC, int Size, bool kChannels = true>
 __device__ __forceinline__ uint32_t stage_gaussian(const BlendInputs& in, int64_t entry, int t,
                                                    int f_offset, int f_count, Batch<NC, Size>& b) {
   const int32_t g = in.sorted_ids[entry];
-  b.geom[t] =
-      make_float4(in.means2d[2 * g], in.means2d[2 * g + 1], in.conics[3 * g], in.conics[3 * g + 1]);
-  b.geom2[t] = make_float2(in.conics[3 * g + 2], in.opacities[g]);
+  const FootprintRecord r = reinterpret_cast<const FootprintRecord*>(in.records)[g];
+  b.geom[t] = r.mean_conic;
+  b.geom2[t] = make_float2(r.conic_opacity.x, r.conic_opacity.y);
   const uint32_t reach = in.entry_keys != nullptr ? in.entry_keys[entry] & kReachMask : kReachMask;
   if (!kChannels) return reach;
   b.id[t] = g;
   const float* f = in.features + static_cast<int64_t>(in.n_features) * g + f_offset;
   b.ch[t][0] =
-      make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2], in.depths[g]);
+      make_float4(in.colors[3 * g], in.colors[3 * g + 1], in.colors[3 * g + 2], r.conic_opacity.w);
   if (whole_vectors<NC>(in.features, in.n_features, f_offset, f_count)) {
     const float4* f4 = reinterpret_cast<const float4*>(f);
 #pragma unroll

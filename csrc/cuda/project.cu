@@ -60,7 +60,7 @@ __global__ void __launch_bounds__(kThreads)
       const float* c = out.conics + 3 * i;
       binning.footprints[i] = {
           make_float4(m[0], m[1], c[0], c[1]),
-          make_float4(c[2], g.opacities[i], __int_as_float(out.radii[i]), 0.f)};
+          make_float4(c[2], g.opacities[i], __int_as_float(out.radii[i]), out.depths[i])};
     }
   }
   // The intersection count: one atomic per block.

@@ -42,19 +42,20 @@ struct ProjectionReport {
 };
 static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
 
-// What tile emission reads of a Gaussian that touches a tile (core/bin.h
-// footprint), in one 32-byte sector: emission takes the Gaussians in depth
-// order, where separate arrays would cost a scattered sector each.
+// What tile emission (core/bin.h footprint) and the blends read of a Gaussian
+// that touches a tile, in one 32-byte sector: emission takes the Gaussians in
+// depth order and the blends in tile order, where separate arrays would cost
+// a scattered sector each. BlendInputs::records.
 struct alignas(16) FootprintRecord {
   float4 mean_conic;     // mean2d x, y, conic a, b
-  float4 conic_opacity;  // conic c, opacity, radius (int bits), unused
+  float4 conic_opacity;  // conic c, opacity, radius (int bits), depth
 };
 
 // What the projection writes for binning as it goes (saving passes over the
 // Gaussians): the depth sort's keys [N], the depth's bits (kCulledDepthKey,
 // after every depth, for a Gaussian that touches no tile), and ids [N] = 0,
 // 1, ..., N - 1; and footprints [N], written for the Gaussians that touch a
-// tile only.
+// tile only, which tile emission and both blends read.
 struct BinningInputs {
   uint32_t* keys;
   int32_t* ids;
@@ -71,21 +72,24 @@ void project_forward(const GaussianInputs& g, const AppearanceInputs& appearance
 // ones last) into depth_order [N], and offsets [N]: the inclusive prefix sum
 // of their tiles_touched in that order. keys, ids: the projection's
 // BinningInputs (left as they are); keys_sorted: [N] scratch.
-// temp: scratch of presort_temp_bytes(n) bytes.
-// capacity -1: the projection's report comes to the host (the call's one
-// sync) and is returned; the copy is queued before the sort, so the host
-// waits for the projection only and sizes the binning's buffers while the
-// GPU sorts. capacity >= 0: no transfer and no sync (returns {-1, 0}); a
-// count above the capacity sets kIntersectionOverflow in the report.
+// temp: scratch of presort_temp_bytes(n) bytes. Queues the work and returns.
+// capacity -1: the projection's report is copied to the host before the
+// sort, for read_report (the call's one sync), which waits for the
+// projection only: the host sizes the binning's buffers while the GPU sorts.
+// capacity >= 0: no copy; a count above the capacity sets
+// kIntersectionOverflow in the report.
+size_t presort_temp_bytes(int64_t n);
+void presort(int64_t n, const int64_t* tiles_touched, int64_t capacity, ProjectionReport* report,
+             const uint32_t* keys, uint32_t* keys_sorted, const int32_t* ids, int32_t* depth_order,
+             int64_t* offsets, void* temp, size_t temp_bytes, cudaStream_t stream);
+
+// Waits for the report that the last presort without a capacity, on this host
+// thread and the current device, copied, and returns it.
 struct PresortReport {
   int64_t n_isect;
   int32_t status;
 };
-size_t presort_temp_bytes(int64_t n);
-PresortReport presort(int64_t n, const int64_t* tiles_touched, int64_t capacity,
-                      ProjectionReport* report, const uint32_t* keys, uint32_t* keys_sorted,
-                      const int32_t* ids, int32_t* depth_order, int64_t* offsets, void* temp,
-                      size_t temp_bytes, cudaStream_t stream);
+PresortReport read_report();
 
 // After it: every (tile, Gaussian) entry emitted in depth order, stably
 // sorted by tile into ids_sorted [n_isect] and keys_sorted [n_isect] (tile id

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import torch
 
-from gs3lam.rasterizer import stages
+from gs3lam.rasterizer import cuda_forward, stages
 
 
 class RasterizeGaussians(torch.autograd.Function):
@@ -33,12 +32,16 @@ class RasterizeGaussians(torch.autograd.Function):
         cam: stages.Camera,
         capacity: int | None,
     ) -> tuple[torch.Tensor, ...]:
-        proj = stages.project(means, quats, scales, opacities, cam, (colors, features, background))
-        bins = stages.bin_gaussians(proj, cam, (colors, features), capacity)
-        blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
+        if means.is_cuda:
+            proj, bins, blended = cuda_forward.forward(
+                means, quats, scales, opacities, colors, features, background, cam, capacity
+            )
+        else:
+            proj = stages.project(means, quats, scales, opacities, cam)
+            bins = stages.bin_gaussians(proj, cam, (colors, features), capacity)
+            blended = stages.blend(proj, bins, opacities, colors, features, background, cam)
         ctx.cam = cam
-        # Without the depth sort's scratch, which the backward does not read.
-        ctx.proj = proj if proj.presort is None else replace(proj, presort=None)
+        ctx.proj = proj
         ctx.bins = bins
         # Only buffers that are not returned: holding an output here would make
         # a reference cycle through its grad_fn.

@@ -29,19 +29,25 @@ class Camera:
 
 @dataclass(frozen=True)
 class Projection:
-    means2d: torch.Tensor  # [N, 2] pixels
-    conics: torch.Tensor  # [N, 3] inverse 2D covariance (a, b, c)
-    depths: torch.Tensor  # [N] camera z
     radii: torch.Tensor  # [N] int32, 0 = culled
-    tiles_touched: torch.Tensor  # [N] int64, tiles the footprint touches (core/bin.h)
     opacities: torch.Tensor  # [N] the input opacities the footprints were cut with
+    # None only in what rasterize()'s CUDA forward keeps for its backward, which reads
+    # the records instead.
+    means2d: torch.Tensor | None = None  # [N, 2] pixels
+    conics: torch.Tensor | None = None  # [N, 3] inverse 2D covariance (a, b, c)
+    depths: torch.Tensor | None = None  # [N] camera z
+    tiles_touched: torch.Tensor | None = None  # [N] int64, tiles the footprint touches (bin.h)
     # CUDA only: [2] int64, the projection's report (csrc/cuda/stages.h
     # ProjectionReport): the INPUT_STATUS_ERRORS bits in the low word of [0], the
     # intersection count in [1]; read by binning in one transfer (or left on the device).
     report: torch.Tensor | None = None
-    # CUDA only: uint8, the depth sort's scratch (see _presort_scratch), its input
-    # keys and ids and tile emission's footprint records written by the projection.
+    # CUDA only: uint8, means2d, conics, depths and tiles_touched and the binning's
+    # scratch (presort_layout).
     presort: torch.Tensor | None = None
+    # CUDA only: [N, 8] float32, what tile emission and the blends read of a Gaussian
+    # that touches a tile, in one 32-byte record (csrc/cuda/stages.h FootprintRecord);
+    # the rows of the others are not written.
+    records: torch.Tensor | None = None
     # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
     # binning need not walk the footprints again.
     tile_sets: torch.Tensor | None = None
@@ -92,14 +98,6 @@ def _aligned(nbytes: int) -> int:
     return -(-nbytes // 256) * 256
 
 
-def _rows(t: torch.Tensor) -> list[int]:
-    """Data pointers of the rows of a contiguous 2-D tensor (cheaper than indexing)."""
-    if t.numel() == 0:
-        return [0] * t.shape[0]
-    p, step = t.data_ptr(), t.stride(0) * t.element_size()
-    return [p + step * i for i in range(t.shape[0])]
-
-
 def _threads() -> int:
     return max(1, torch.get_num_threads())
 
@@ -123,64 +121,132 @@ def project(
     """checked: (colors, features, background), whose finiteness the CUDA kernel
     checks on the way (the CPU path checks it in Python, where a sync is free)."""
     n = means.shape[0]
-    kw = {"device": means.device}
-    cuda = means.is_cuda
+    if means.is_cuda:
+        outputs = allocate(projection_layout(n), means.device)
+        presort = allocate(presort_layout(n), means.device)
+        launch_projection(means, quats, scales, opacities, cam, checked, outputs, presort)
+        return cuda_projection(outputs, opacities, presort)
     out = Projection(
-        means2d=torch.empty(n, 2, dtype=torch.float32, **kw),
-        conics=torch.empty(n, 3, dtype=torch.float32, **kw),
-        depths=torch.empty(n, dtype=torch.float32, **kw),
-        radii=torch.empty(n, dtype=torch.int32, **kw),
-        tiles_touched=torch.empty(n, dtype=torch.int64, **kw),
+        means2d=torch.empty(n, 2, dtype=torch.float32),
+        conics=torch.empty(n, 3, dtype=torch.float32),
+        depths=torch.empty(n, dtype=torch.float32),
+        radii=torch.empty(n, dtype=torch.int32),
+        tiles_touched=torch.empty(n, dtype=torch.int64),
         opacities=opacities,
-        report=torch.empty(2, dtype=torch.int64, **kw) if cuda else None,
-        presort=_presort_scratch(n, means.device) if cuda else None,
-        tile_sets=None if cuda else torch.empty(n, 2, dtype=torch.int64),
+        tile_sets=torch.empty(n, 2, dtype=torch.int64),
     )
-    if cuda:
-        colors, features, background = checked if checked is not None else (None, None, None)
-        n_features = 0 if features is None else features.shape[1]
-        appearance = (_ptr(colors), _ptr(features), n_features, _ptr(background))
-    else:
-        appearance = ()
-    args = (
+    native().project_forward_cpu(
         n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1, _ptr(opacities),
-        *appearance, _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
+        _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height, cam.near, cam.far,
         _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths), _ptr(out.radii),
-        _ptr(out.tiles_touched),
+        _ptr(out.tiles_touched), _ptr(out.tile_sets), _threads(),
     )  # fmt: skip
-    if cuda:
-        keys, _, ids, _, _, footprints, *_ = _presort_parts(out.presort, n)
-        args = (*args, keys, ids, footprints, _ptr(out.report))
-    else:
-        args = (*args, _ptr(out.tile_sets))
-    _launch("project_forward", means, *args)
     return out
 
 
-def _presort_layout(n: int) -> tuple[int, int, int]:
-    """Byte offsets in the depth sort's scratch of the prefix sums, of the footprint records
-    (32 bytes each, csrc/cuda/stages.h FootprintRecord) and of CUB's temporary storage.
-    Before them: keys (uint32 bits) in and out, ids (iota, then the depth order) in and out,
-    N each; every part 256-byte aligned, as CUB wants its storage."""
-    offsets_at = _aligned(16 * n)
-    footprints_at = _aligned(offsets_at + 8 * n)
-    return offsets_at, footprints_at, _aligned(footprints_at + 32 * n)
+# A CUDA call's buffers are few allocations of named parts (a layout: each part's byte
+# offset, 256-byte aligned as CUB wants its storage, and "size"), so that few are made
+# before its kernels are queued; the views of them are made after. Those the backward
+# keeps (projection_layout, bins_layout) are apart from the forward's scratch
+# (presort_layout), which is freed when the forward returns.
 
 
-def _presort_scratch(n: int, device: torch.device) -> torch.Tensor:
-    """The depth sort's scratch in one allocation (_presort_layout). The projection writes
-    the keys, ids and footprint records in."""
-    temp_bytes = max(1, native().presort_temp_bytes_cuda(n))
-    return torch.empty(_presort_layout(n)[-1] + temp_bytes, dtype=torch.uint8, device=device)
+def _layout(**sizes: int) -> dict[str, int]:
+    out, at = {}, 0
+    for name, size in sizes.items():
+        out[name] = at
+        at += _aligned(size)
+    out["size"] = at
+    return out
 
 
-def _presort_parts(scratch: torch.Tensor, n: int) -> tuple[int, ...]:
-    """Pointers into _presort_scratch: keys in, keys out, ids in, depth order, offsets,
-    footprint records, CUB's temporary storage, and that storage's size in bytes."""
-    base = scratch.data_ptr()
-    offsets_at, footprints_at, temp_at = _presort_layout(n)
-    return (base, base + 4 * n, base + 8 * n, base + 12 * n, base + offsets_at,
-            base + footprints_at, base + temp_at, scratch.numel() - temp_at)  # fmt: skip
+def allocate(layout: dict[str, int], device: torch.device) -> torch.Tensor:
+    return torch.empty(layout["size"], dtype=torch.uint8, device=device)
+
+
+def part_pointers(buffer: torch.Tensor, layout: dict[str, int]) -> dict[str, int]:
+    base = buffer.data_ptr()
+    return {name: base + at for name, at in layout.items()}
+
+
+def part(buffer: torch.Tensor, layout: dict[str, int], name: str, dtype: torch.dtype,
+          *shape: int) -> torch.Tensor:  # fmt: skip
+    """A view of a part (of math.prod(shape) elements of dtype)."""
+    at = layout[name]
+    return buffer[at : at + math.prod(shape) * dtype.itemsize].view(dtype).view(shape)
+
+
+@functools.lru_cache(maxsize=16)
+def projection_layout(n: int) -> dict[str, int]:
+    """What a CUDA projection writes that the backward reads: radii [N] (int32), the report
+    [2] (int64; csrc/cuda/stages.h ProjectionReport) and the records [N, 8] (float32;
+    FootprintRecord)."""
+    return _layout(radii=4 * n, report=16, records=32 * n)
+
+
+@functools.lru_cache(maxsize=16)
+def _presort_temp_bytes(n: int) -> int:
+    return max(1, native().presort_temp_bytes_cuda(n))
+
+
+@functools.lru_cache(maxsize=16)
+def presort_layout(n: int, blend_floats: int = 0) -> dict[str, int]:
+    """The rest of a CUDA projection's outputs and the binning's scratch: means2d [N, 2],
+    conics [N, 3], depths [N] (float32), tiles_touched [N] (int64); the depth sort's keys
+    (uint32 bits, written by the projection) and keys_sorted, its ids (iota, written by the
+    projection) and depth_order (int32); the prefix sums (offsets, int64), CUB's temporary
+    storage (temp) and `blend_floats` floats of the blend's scratch (rasterize() takes it
+    from here)."""
+    return _layout(means2d=8 * n, conics=12 * n, depths=4 * n, tiles_touched=8 * n, keys=4 * n,
+                   keys_sorted=4 * n, ids=4 * n, depth_order=4 * n, offsets=8 * n,
+                   temp=_presort_temp_bytes(n), blend=4 * blend_floats)  # fmt: skip
+
+
+def launch_projection(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    cam: Camera,
+    checked: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
+    outputs: torch.Tensor,
+    presort: torch.Tensor,
+) -> None:
+    """The CUDA projection into `outputs` (projection_layout) and `presort` (presort_layout)."""
+    n = means.shape[0]
+    colors, features, background = checked if checked is not None else (None, None, None)
+    n_features = 0 if features is None else features.shape[1]
+    o = part_pointers(outputs, projection_layout(n))
+    p = part_pointers(presort, presort_layout(n))
+    native().project_forward_cuda(
+        means.device.index, cuda_stream(means.device), n, _ptr(means), _ptr(quats),
+        _ptr(scales), scales.shape[1] == 1, _ptr(opacities), _ptr(colors), _ptr(features),
+        n_features, _ptr(background), _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height,
+        cam.near, cam.far, p["means2d"], p["conics"], p["depths"], o["radii"],
+        p["tiles_touched"], p["keys"], p["ids"], o["records"], o["report"],
+    )  # fmt: skip
+
+
+def cuda_projection(outputs: torch.Tensor, opacities: torch.Tensor,
+                    presort: torch.Tensor | None) -> Projection:  # fmt: skip
+    """The Projection of a CUDA projection (views of its buffers). Without `presort`, what
+    rasterize()'s backward keeps: no means2d, conics, depths or tiles_touched."""
+    n = opacities.shape[0]
+    o, p = projection_layout(n), presort_layout(n)
+    scratch = {}
+    if presort is not None:
+        scratch = {"means2d": part(presort, p, "means2d", torch.float32, n, 2),
+                   "conics": part(presort, p, "conics", torch.float32, n, 3),
+                   "depths": part(presort, p, "depths", torch.float32, n),
+                   "tiles_touched": part(presort, p, "tiles_touched", torch.int64, n)}  # fmt: skip
+    return Projection(
+        **scratch,
+        radii=part(outputs, o, "radii", torch.int32, n),
+        opacities=opacities,
+        report=part(outputs, o, "report", torch.int64, 2),
+        presort=presort,
+        records=part(outputs, o, "records", torch.float32, n, 8),
+    )
 
 
 # The CUDA forward blend cuts a call's longest tile lists into segments of at most 4 chunks,
@@ -196,7 +262,7 @@ def _blend_plan_layout(width: int, height: int) -> tuple[int, int]:
 
 
 @functools.lru_cache(maxsize=64)
-def _blend_scratch_floats(n_features: int) -> int:
+def blend_scratch_floats(n_features: int) -> int:
     return native().blend_scratch_floats_cuda(n_features)
 
 
@@ -219,7 +285,7 @@ def bin_gaussians(
     CUDA the call then does not wait for the count (no host sync) and reports errors in
     ``status`` instead of raising them; a count above the capacity sets OVERFLOW there
     (the CPU, which has the count anyway, bins everything and reports the same)."""
-    if proj.means2d.is_cuda:
+    if proj.radii.is_cuda:
         return _bin_gaussians_cuda(proj, cam, capacity)
     n_isect = int(proj.tiles_touched.sum())
     kw = {"device": proj.means2d.device}
@@ -267,51 +333,108 @@ def raise_for_input_status(status: int) -> None:
 
 
 def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> TileBins:
-    """Depth sort, prefix sum, tile entries, tile sort and tile ranges on the GPU.
+    """Depth sort, prefix sum, tile entries, tile sort and tile ranges on the GPU."""
+    dev, n = proj.radii.device, proj.radii.shape[0]
+    report = _ptr(proj.report)
+    launch_presort(dev, n, proj.presort, report, capacity)
+    n_isect = read_count(dev, capacity)
+    layout = bins_layout(n_isect, cam.width, cam.height, 0)
+    entries = allocate(layout, dev)
+    launch_binning(dev, n, proj.presort, _ptr(proj.records), report, n_isect, capacity, cam,
+                   entries, layout)  # fmt: skip
+    return cuda_bins(entries, layout, n_isect, cam, None if capacity is None else proj.report)
 
-    The intersection count and the input status, which the projection summed, come
-    back in one transfer: the only host sync of a forward call, queued before the
-    depth sort so that the buffers below are made while the GPU sorts. With a
-    capacity there is no transfer: both stay on the device (the projection's report).
-    """
-    c, dev = native(), proj.means2d.device
-    n = proj.means2d.shape[0]
-    stream = cuda_stream(dev)
-    keys_in, keys_out, ids_in, depth_order, offsets, footprints, temp, temp_bytes = _presort_parts(
-        proj.presort, n
-    )
-    n_isect, status = c.presort_cuda(
-        dev.index, stream, n, _ptr(proj.tiles_touched), -1 if capacity is None else capacity,
-        _ptr(proj.report), keys_in, keys_out, ids_in, depth_order, offsets, temp, temp_bytes,
+
+def launch_presort(device: torch.device, n: int, presort: torch.Tensor, report: int,
+                   capacity: int | None) -> None:  # fmt: skip
+    """Queues the depth sort and the prefix sum (report: the projection's).
+
+    Without a capacity the projection's report (the intersection count and the input
+    status, which the projection summed) is copied to the host first, for read_count: the
+    call's one host sync, which waits for the projection but not for the sort, so that
+    the host makes the later buffers while the GPU sorts. With a capacity there is no
+    copy: both stay on the device."""
+    p = part_pointers(presort, presort_layout(n))
+    native().presort_cuda(
+        device.index, cuda_stream(device), n, p["tiles_touched"],
+        -1 if capacity is None else capacity, report, p["keys"], p["keys_sorted"], p["ids"],
+        p["depth_order"], p["offsets"], p["temp"], _presort_temp_bytes(n),
     )  # fmt: skip
-    device_count = 0
-    if capacity is None:
-        raise_for_input_status(status)
-        intersections, status = n_isect, 0
-    else:
-        n_isect, intersections = capacity, proj.report[1]
-        status = proj.report.view(torch.int32)[0]  # the low word (little-endian)
-        device_count = intersections.data_ptr()
-    sort_temp_bytes = c.tile_sort_temp_bytes_cuda(n_isect, cam.width, cam.height)
-    # The tile entries: keys (uint32 bits: tile id and the warps the entry reaches) in and
-    # out, then ids in and out.
-    entries = torch.empty(4, n_isect, dtype=torch.int32, device=dev)
-    more_temp = None  # held until the launch: the tile sort's, where the depth sort's is short
-    if sort_temp_bytes > temp_bytes:
-        more_temp = torch.empty(sort_temp_bytes, dtype=torch.uint8, device=dev)
+
+
+def read_count(device: torch.device, capacity: int | None) -> int:
+    """The intersections to make room for: the count the report brings (waiting for it;
+    ValueError for an input the projection found non-finite), or the capacity."""
+    if capacity is not None:
+        return capacity
+    n_isect, status = native().read_report_cuda(device.index)
+    raise_for_input_status(status)
+    return n_isect
+
+
+@functools.lru_cache(maxsize=64)
+def _tile_sort_temp_query(n_isect: int, width: int, height: int) -> int:
+    return native().tile_sort_temp_bytes_cuda(n_isect, width, height)
+
+
+def _tile_sort_temp_bytes(n_isect: int, width: int, height: int) -> int:
+    """CUB's storage for the tile sort, asked for at the count rounded up to a sixteenth of
+    its power of two (CUB's size grows with the count) so that the answer can be cached."""
+    step = 1 << max(0, n_isect.bit_length() - 4)
+    return _tile_sort_temp_query(-(-n_isect // step) * step, width, height)
+
+
+def bins_layout(n_isect: int, width: int, height: int, pixels: int) -> dict[str, int]:
+    """A CUDA binning's buffer, kept for the backward: the entries' keys (uint32 bits: the
+    tile id and the warps the entry reaches) and keys_sorted, their ids and ids_sorted
+    (int32, n_isect each), the tile starts (int64), the blend plan (int32) and, for
+    rasterize(), the blend's transmittance (float32) and n_contrib (int32) of `pixels`
+    pixels."""
+    tiles, words = num_tiles(width, height), _blend_plan_layout(width, height)[0]
+    e = 4 * n_isect
+    return _layout(keys=e, keys_sorted=e, ids=e, ids_sorted=e, starts=8 * (tiles + 1),
+                   plan=4 * words, transmittance=4 * pixels, n_contrib=4 * pixels)  # fmt: skip
+
+
+def launch_binning(device: torch.device, n: int, presort: torch.Tensor, records: int,
+                   report: int, n_isect: int, capacity: int | None, cam: Camera,
+                   entries: torch.Tensor, layout: dict[str, int]) -> None:  # fmt: skip
+    """Queues tile emission, the tile sort, the tile ranges and the blend plan into
+    `entries` (bins_layout). records, report: pointers of the projection's."""
+    p = part_pointers(presort, presort_layout(n))
+    temp, sort_bytes = p["temp"], _tile_sort_temp_bytes(n_isect, cam.width, cam.height)
+    more_temp = None  # the tile sort's storage, where the depth sort's is short
+    if sort_bytes > _presort_temp_bytes(n):
+        more_temp = torch.empty(sort_bytes, dtype=torch.uint8, device=device)
         temp = more_temp.data_ptr()
-    tiles = num_tiles(cam.width, cam.height)
-    starts = torch.empty(tiles + 1, dtype=torch.int64, device=dev)
-    plan_words, order_at = _blend_plan_layout(cam.width, cam.height)
-    plan = torch.empty(plan_words, dtype=torch.int32, device=dev)
-    c.bin_gaussians_cuda(
-        dev.index, stream, n, footprints, depth_order, offsets, cam.width, cam.height,
-        n_isect, device_count, *_rows(entries), temp, sort_temp_bytes,
-        _ptr(starts), _ptr(plan), SPLIT_MIN_CHUNK,
+    e = part_pointers(entries, layout)
+    device_count = 0 if capacity is None else report + 8  # ProjectionReport::intersections
+    native().bin_gaussians_cuda(
+        device.index, cuda_stream(device), n, records, p["depth_order"], p["offsets"],
+        cam.width, cam.height, n_isect, device_count, e["keys"], e["keys_sorted"], e["ids"],
+        e["ids_sorted"], temp, sort_bytes, e["starts"], e["plan"], SPLIT_MIN_CHUNK,
     )  # fmt: skip
-    return TileBins(sorted_ids=entries[3], tile_starts=starts, intersections=intersections,
-                    status=status, tile_order=plan[order_at : order_at + tiles],
-                    blend_plan=plan, entry_keys=entries[1])  # fmt: skip
+
+
+def cuda_bins(entries: torch.Tensor, layout: dict[str, int], n_isect: int, cam: Camera,
+              report: torch.Tensor | None) -> TileBins:  # fmt: skip
+    """The TileBins of a CUDA binning into `entries` (views of it). report: the
+    projection's, for a call given a capacity (None: n_isect is the count)."""
+    tiles = num_tiles(cam.width, cam.height)
+    words, order_at = _blend_plan_layout(cam.width, cam.height)
+    plan = part(entries, layout, "plan", torch.int32, words)
+    intersections, status = n_isect, 0
+    if report is not None:
+        intersections, status = report[1], report.view(torch.int32)[0]  # the low word
+    return TileBins(
+        sorted_ids=part(entries, layout, "ids_sorted", torch.int32, n_isect),
+        tile_starts=part(entries, layout, "starts", torch.int64, tiles + 1),
+        intersections=intersections,
+        status=status,
+        tile_order=plan[order_at : order_at + tiles],
+        blend_plan=plan,
+        entry_keys=part(entries, layout, "keys_sorted", torch.int32, n_isect),
+    )
 
 
 def blend(
@@ -329,13 +452,6 @@ def blend(
     packed = bins.packed
     if not colors.is_cuda and packed is None:
         packed = torch.empty(native().blend_record_floats_cpu(n, c), dtype=torch.float32)
-    size = (w, h) if colors.is_cuda else (w, h, n)
-    if colors.is_cuda:  # the status of a call given a capacity: NaN outputs unless zero
-        status_ptr = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
-        scratch = torch.empty(_blend_scratch_floats(c), dtype=torch.float32, **kw)
-        records = (_ptr(bins.entry_keys), _ptr(bins.blend_plan), _ptr(scratch), status_ptr)
-    else:
-        records = (_ptr(packed), bins.packed is not None)
     out = Blended(
         color=torch.empty(h, w, 3, dtype=torch.float32, **kw),
         features=torch.empty(h, w, c, dtype=torch.float32, **kw),
@@ -345,22 +461,47 @@ def blend(
         alpha=torch.empty(h, w, 1, dtype=torch.float32, **kw),
         packed=packed,
     )
-    status = _launch(
-        "blend_forward", colors,
-        *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
-        _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
-        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records,
-        _ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
-        _ptr(out.n_contrib), _ptr(out.alpha),
+    outputs = (_ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
+               _ptr(out.n_contrib), _ptr(out.alpha))  # fmt: skip
+    geometry = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
+    if colors.is_cuda:
+        geometry = (*geometry, _ptr(proj.records))
+        scratch = torch.empty(blend_scratch_floats(c), dtype=torch.float32, **kw)
+        # The status of a call given a capacity: NaN outputs unless zero.
+        status = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
+        tiles = (_ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(bins.entry_keys),
+                 _ptr(bins.blend_plan))  # fmt: skip
+        launch_blend(cam, geometry, opacities, colors, features, background, tiles,
+                     scratch.data_ptr(), status, outputs)  # fmt: skip
+        return out
+    status = native().blend_forward_cpu(
+        w, h, n, *geometry, _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
+        _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(packed), bins.packed is not None,
+        *outputs, _threads(),
     )  # fmt: skip
     if status:  # the CPU checks the background, and the rest when it packs (see bin_gaussians)
         raise_for_input_status(status)
-    if not colors.is_cuda and isinstance(bins.status, torch.Tensor) and bins.status:
+    if isinstance(bins.status, torch.Tensor) and bins.status:
         # What a CUDA call over its capacity gives.
         for t in (out.color, out.features, out.depth, out.transmittance, out.alpha):
             t.fill_(float("nan"))
         out.n_contrib.zero_()
     return out
+
+
+def launch_blend(cam: Camera, geometry: tuple[int, ...], opacities: torch.Tensor,
+                 colors: torch.Tensor, features: torch.Tensor, background: torch.Tensor,
+                 tiles: tuple[int, ...], scratch: int, status: int,
+                 outputs: tuple[int, ...]) -> None:  # fmt: skip
+    """Queues the CUDA forward blend. geometry: pointers of the projection's means2d, conics,
+    depths, radii and records; tiles: of the bins' sorted ids, tile starts, entry keys and blend
+    plan; scratch: blend_scratch_floats floats; status: the report of a call given a
+    capacity, else 0; outputs: of color, features, depth, transmittance, n_contrib, alpha."""
+    native().blend_forward_cuda(
+        colors.device.index, cuda_stream(colors.device), cam.width, cam.height, *geometry,
+        _ptr(opacities), _ptr(colors), _ptr(features), features.shape[1], _ptr(background),
+        *tiles, scratch, status, *outputs,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -415,11 +556,15 @@ def blend_backward(
     appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
     out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
-    records = (_ptr(bins.entry_keys), _ptr(bins.tile_order)) if colors.is_cuda else (_ptr(packed),)
+    projected = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
+    if colors.is_cuda:
+        projected = (*projected, _ptr(proj.records))
+        records = (_ptr(bins.entry_keys), _ptr(bins.tile_order))
+    else:
+        records = (_ptr(packed),)
     _launch(
         "blend_backward", colors,
-        *size, _ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths),
-        _ptr(proj.radii), _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
+        *size, *projected, _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records, _ptr(transmittance),
         _ptr(n_contrib), _ptr(grad_color), _ptr(grad_features), _ptr(grad_depth),
         _ptr(grad_alpha), _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths),

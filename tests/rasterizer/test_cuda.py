@@ -239,6 +239,38 @@ def test_warp_tags_change_no_pixel(which):
         assert rel_l2(getattr(grads[0], k), getattr(grads[1], k)) <= 1e-5, k
 
 
+@pytest.mark.parametrize("capacity", [None, "exact", "short"])
+def test_rasterize_is_the_stages_in_turn(capacity):
+    """rasterize()'s CUDA forward (cuda_forward.py) makes fewer allocations, in another
+    order, for the same kernels: its outputs are those of stages.project, bin_gaussians and
+    blend called in turn, to the bit, with or without a capacity (one too small: NaN and
+    OVERFLOW in both)."""
+    from gs3lam.rasterizer import stages
+
+    scene = random_scene(3000, seed=5, isotropic=False, width=203, height=117)
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    appearance = (s["colors"], s["features"], s["background"])
+    proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam, appearance)
+    count = int(stages.bin_gaussians(proj, cam).intersections)
+    given = {None: None, "exact": count, "short": count - 1}[capacity]
+    bins = stages.bin_gaussians(proj, cam, capacity=given)
+    staged = stages.blend(proj, bins, s["opacities"], *appearance, cam)
+    out = gs3lam.rasterize(
+        s["means"], s["quats"], s["scales"], s["opacities"], s["colors"], s["viewmat"], s["K"],
+        s["width"], s["height"], features=s["features"], background=s["background"],
+        max_intersections=given,
+    )  # fmt: skip
+    pairs = {"color": (out.color, staged.color), "features": (out.features, staged.features),
+             "depth": (out.depth[..., 0], staged.depth), "alpha": (out.alpha, staged.alpha),
+             "radii": (out.radii, proj.radii)}  # fmt: skip
+    for k, (a, b) in pairs.items():
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True, msg=k)
+    assert int(out.intersections) == count == int(bins.intersections)
+    assert int(out.status) == int(bins.status) == (stages.OVERFLOW if capacity == "short" else 0)
+    assert torch.isnan(out.color).all() == (capacity == "short")
+
+
 def _one_float_off(t: torch.Tensor) -> torch.Tensor:
     """A contiguous copy of t whose data starts 4 bytes past a 16-byte boundary."""
     storage = torch.empty(t.numel() + 4, dtype=t.dtype, device=t.device)
