@@ -66,22 +66,59 @@ def test_many_split_tiles_match_the_cpu(c):
     compare_cuda_cpu(scene)
 
 
-@pytest.mark.parametrize("opacity", list(OPACITIES))
-def test_split_tiles_blend_as_one_walk_does(monkeypatch, opacity):
-    scene = with_features(crowd(opacity), 16)
-    bins, split = blend_stages(scene)
-    assert blocks_of(bins) > 1 + 4  # one tile: its segments and their prefix chunks
-    monkeypatch.setattr(stages, "SPLIT_MIN_CHUNK", 1 << 20)
-    bins, whole = blend_stages(scene)
-    assert blocks_of(bins) == 1
-    # The transmittance is a product in another order (over chunks), so a pixel whose T
-    # lands on the stop threshold may take one Gaussian more or less.
+def blend_unsplit(monkeypatch, scene):
+    """The blend of `scene` with every tile walked by one block."""
+    with monkeypatch.context() as m:
+        m.setattr(stages, "SPLIT_MIN_CHUNK", 1 << 20)
+        bins, whole = blend_stages(scene)
+    assert blocks_of(bins) == stages.num_tiles(scene.width, scene.height)
+    return whole
+
+
+def assert_blends_alike(split, whole):
+    """The split blend against one walk per tile: the transmittance is a product in another
+    order (over chunks), so a pixel whose T lands on the stop threshold may take one
+    Gaussian more or less."""
     same = split.n_contrib == whole.n_contrib
     assert same.float().mean() >= 0.99
     for k in ("color", "features", "depth", "transmittance"):
         a, b = getattr(split, k), getattr(whole, k)
         assert torch.allclose(a[same], b[same], rtol=1e-5, atol=1e-6), k
         assert torch.allclose(a, b, rtol=1e-5, atol=2e-4), k
+
+
+@pytest.mark.parametrize("opacity", list(OPACITIES))
+def test_split_tiles_blend_as_one_walk_does(monkeypatch, opacity):
+    scene = with_features(crowd(opacity), 16)
+    bins, split = blend_stages(scene)
+    assert blocks_of(bins) > 1 + 4  # one tile: its segments and their prefix chunks
+    assert_blends_alike(split, blend_unsplit(monkeypatch, scene))
+
+
+def test_split_tile_in_an_image_of_over_8192_tiles(monkeypatch):
+    """The plan keeps the list lengths in shared memory up to 8192 tiles and reads them
+    from tile_starts beyond: the crowd's tile in the corner of a 1600 x 1300 image (against
+    the unsplit blend: the CPU comparison's margin analysis is too slow at that size)."""
+    scene = with_features(replace(crowd("stops_mid_list"), width=1600, height=1300), 8)
+    bins, split = blend_stages(scene)
+    assert stages.num_tiles(1600, 1300) > 8192
+    assert blocks_of(bins) > stages.num_tiles(1600, 1300)  # the crowd's tile is split
+    assert_blends_alike(split, blend_unsplit(monkeypatch, scene))
+
+
+def test_plan_doubles_the_chunk_past_its_bounds(monkeypatch):
+    """200 tiles of 1500-3800 entries (the lower half of a 320 x 320 crowd): chunks of 256
+    would need 559 segments, more than the plan's 512, so it takes chunks of 512 (the 141
+    lists over 2048 entries cut in two)."""
+    scene = with_features(crowd("stops_mid_list", n=380_000, size=16 * 20), 4, seed=3)
+    scene = replace(scene, height=16 * 10)
+    bins, split = blend_stages(scene)
+    lengths = (bins.tile_starts[1:] - bins.tile_starts[:-1]).cpu()
+    most = 4 * 256  # a segment's entries at chunks of 256
+    assert int(((lengths + most - 1) // most)[lengths > most].sum()) > 512
+    assert int(bins.blend_plan[1]) == 512  # BlendPlan::header[1], the chunk
+    assert blocks_of(bins) > stages.num_tiles(scene.width, scene.height)
+    assert_blends_alike(split, blend_unsplit(monkeypatch, scene))
 
 
 def test_split_tiles_are_deterministic():
