@@ -28,6 +28,8 @@ class RasterOutput:
         alpha: [H, W, 1] float32, sum_i w_i = 1 - T, in [0, 1).
         radii: [N] int32 screen-space radius in pixels (3 sigma of the dilated 2D
             covariance, rounded up), 0 where the Gaussian was culled. Not differentiable.
+            On CUDA a view of the buffer the backward keeps (with 32 more bytes a Gaussian):
+            clone it to hold it long after the call.
         intersections: the (tile, Gaussian) pairs the call had: an int, or after a call
             given ``max_intersections`` a 0-dim int64 tensor on its device (on CUDA,
             reading it waits for the call).

@@ -31,9 +31,9 @@ def forward(
     CUDA device). The Projection comes without the depth sort's scratch."""
     dev, n, c = means.device, means.shape[0], features.shape[1]
     h, w = cam.height, cam.width
-    presort_layout = stages.presort_layout(n, stages.blend_scratch_floats(c))
+    scratch_layout = stages.presort_layout(n, stages.blend_scratch_floats(c))
     outputs = stages.allocate(stages.projection_layout(n), dev)
-    presort = stages.allocate(presort_layout, dev)
+    presort = stages.allocate(scratch_layout, dev)
     appearance = (colors, features, background)
     stages.launch_projection(means, quats, scales, opacities, cam, appearance, outputs, presort)
     o = stages.part_pointers(outputs, stages.projection_layout(n))
@@ -52,7 +52,7 @@ def forward(
     stages.launch_blend(
         cam, (0, 0, 0, o["radii"], o["records"]), opacities, colors, features, background,
         (e["ids_sorted"], e["starts"], e["keys_sorted"], e["plan"]),
-        presort.data_ptr() + presort_layout["blend"], 0 if capacity is None else o["report"],
+        presort.data_ptr() + scratch_layout["blend"], 0 if capacity is None else o["report"],
         (color.data_ptr(), feats.data_ptr() if c else 0, depth.data_ptr(), e["transmittance"],
          e["n_contrib"], alpha.data_ptr()),
     )  # fmt: skip

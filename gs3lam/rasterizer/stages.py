@@ -126,14 +126,15 @@ def project(
         presort = allocate(presort_layout(n), means.device)
         launch_projection(means, quats, scales, opacities, cam, checked, outputs, presort)
         return cuda_projection(outputs, opacities, presort)
+    cpu = {"device": means.device}
     out = Projection(
-        means2d=torch.empty(n, 2, dtype=torch.float32),
-        conics=torch.empty(n, 3, dtype=torch.float32),
-        depths=torch.empty(n, dtype=torch.float32),
-        radii=torch.empty(n, dtype=torch.int32),
-        tiles_touched=torch.empty(n, dtype=torch.int64),
+        means2d=torch.empty(n, 2, dtype=torch.float32, **cpu),
+        conics=torch.empty(n, 3, dtype=torch.float32, **cpu),
+        depths=torch.empty(n, dtype=torch.float32, **cpu),
+        radii=torch.empty(n, dtype=torch.int32, **cpu),
+        tiles_touched=torch.empty(n, dtype=torch.int64, **cpu),
         opacities=opacities,
-        tile_sets=torch.empty(n, 2, dtype=torch.int64),
+        tile_sets=torch.empty(n, 2, dtype=torch.int64, **cpu),
     )
     native().project_forward_cpu(
         n, _ptr(means), _ptr(quats), _ptr(scales), scales.shape[1] == 1, _ptr(opacities),
@@ -378,8 +379,9 @@ def _tile_sort_temp_query(n_isect: int, width: int, height: int) -> int:
 
 
 def _tile_sort_temp_bytes(n_isect: int, width: int, height: int) -> int:
-    """CUB's storage for the tile sort, asked for at the count rounded up to a sixteenth of
-    its power of two (CUB's size grows with the count) so that the answer can be cached."""
+    """CUB's storage for the tile sort, asked for at the count rounded up to a multiple of
+    2^(b - 4), b its bit length (at most an eighth more; CUB's size grows with the count),
+    so that the answer can be cached."""
     step = 1 << max(0, n_isect.bit_length() - 4)
     return _tile_sort_temp_query(-(-n_isect // step) * step, width, height)
 
@@ -446,6 +448,8 @@ def blend(
     background: torch.Tensor,
     cam: Camera,
 ) -> Blended:
+    """opacities: those the projection was given (proj.opacities). On CUDA the blends read
+    them from the projection's records and do not read this argument (nor blend_backward's)."""
     h, w, c = cam.height, cam.width, features.shape[1]
     kw = {"device": colors.device}
     n = colors.shape[0]

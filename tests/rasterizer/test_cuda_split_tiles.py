@@ -107,7 +107,7 @@ def test_split_tile_in_an_image_of_over_8192_tiles(monkeypatch):
 
 
 def test_plan_doubles_the_chunk_past_its_bounds(monkeypatch):
-    """200 tiles of 1500-3800 entries (the lower half of a 320 x 320 crowd): chunks of 256
+    """200 tiles of 1500-3800 entries (the top 160 rows of a 320 x 320 crowd): chunks of 256
     would need 559 segments, more than the plan's 512, so it takes chunks of 512 (the 141
     lists over 2048 entries cut in two)."""
     scene = with_features(crowd("stops_mid_list", n=380_000, size=16 * 20), 4, seed=3)
