@@ -3,6 +3,7 @@ events (or the CPU clock), plus the host-side cost of a whole call.
 
     python benchmarks/profile_stages.py --device cuda --n 300000 --res 1200x680
     python benchmarks/profile_stages.py --device cuda --host   # + where the host time goes
+    python benchmarks/profile_stages.py --device cuda --timeline   # + one call, event by event
 """
 
 from __future__ import annotations
@@ -32,6 +33,13 @@ def main() -> None:
         action="store_true",
         help="also print where a forward call's host time goes: torch ops and CUDA runtime "
         "calls (torch.profiler), and Python functions with the native calls (cProfile)",
+    )
+    p.add_argument(
+        "--timeline",
+        action="store_true",
+        help="also print one forward call event by event: host ops, CUDA runtime calls and "
+        "GPU kernels, in us from the call's start (torch.profiler), to see where the GPU "
+        "waits for the host",
     )
     a = p.parse_args()
     import gs3lam
@@ -130,6 +138,8 @@ def main() -> None:
         print_kernel_table(fwd_bwd, a.iters)
     if a.host:
         print_host_tables(kw, a.iters, cuda)
+    if a.timeline:
+        print_timeline(kw, cuda)
     res["intersections"] = int(bins.sorted_ids.numel())
     res["visible"] = int((proj.radii > 0).sum())
     res["mean n_contrib"] = float(bl.n_contrib.float().mean())
@@ -188,6 +198,58 @@ def print_host_tables(kw: dict, iters: int, cuda: bool) -> None:
         where = name if file == "~" else f"{Path(file).name}:{line}({name})"
         per_call = (calls / iters, 1e6 * tt / iters, 1e6 * ct / iters)
         print(f"{where[:56]:<56} {per_call[0]:6.1f} {per_call[1]:9.1f} {per_call[2]:9.1f}")
+
+
+# Runtime calls too small or too many to read in a timeline.
+_TIMELINE_SKIPS = (
+    "cudaPeekAtLastError",
+    "cudaGetLastError",
+    "cudaDeviceGetAttribute",
+    "cudaOccupancyMaxActiveBlocksPerMultiprocessorWithFlags",
+    "aten::as_strided",
+)
+
+
+def print_timeline(kw: dict, cuda: bool) -> None:
+    """The second of three forward calls (each alone on the device, as the benchmark times
+    them) as its host and GPU events, from a torch.profiler trace. The profiler slows the
+    host several-fold: read the order and the gaps, not the durations."""
+    import tempfile
+
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    import gs3lam
+
+    def sync() -> None:
+        if cuda:
+            torch.cuda.synchronize()
+
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    with torch.no_grad():
+        gs3lam.rasterize(**kw)
+        sync()
+        with profile(activities=activities) as prof:
+            for i in range(3):
+                with record_function(f"timeline call {i}"):
+                    gs3lam.rasterize(**kw)
+                sync()
+    with tempfile.TemporaryDirectory() as tmp:
+        trace = Path(tmp) / "trace.json"
+        prof.export_chrome_trace(str(trace))
+        events = [e for e in json.loads(trace.read_text())["traceEvents"] if e.get("ph") == "X"]
+    marks = {e["name"]: e for e in events if e["name"].startswith("timeline call")}
+    start = marks["timeline call 1"]["ts"]
+    end = marks["timeline call 2"]["ts"]  # the GPU's work of call 1 ends before it (sync)
+    gpu_kinds = ("kernel", "gpu_memcpy", "gpu_memset")
+    rows = sorted(
+        (e for e in events if start <= e["ts"] < end and e.get("cat") != "user_annotation"
+         and e["name"] not in _TIMELINE_SKIPS),
+        key=lambda e: e["ts"],
+    )  # fmt: skip
+    print(f"{'at us':>8} {'us':>7}  {'where':4}  event (one forward call, under the profiler)")
+    for e in rows:
+        where = "GPU" if e.get("cat") in gpu_kinds else "host"
+        print(f"{e['ts'] - start:8.1f} {e.get('dur', 0):7.1f}  {where:4}  {e['name'][:90]}")
 
 
 if __name__ == "__main__":

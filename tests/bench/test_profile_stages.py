@@ -13,7 +13,7 @@ def test_stages_and_host_tables(tmp_path):
     out = tmp_path / "stages.json"
     done = subprocess.run(
         [sys.executable, str(SCRIPT), "--device", "cpu", "--n", "500", "--res", "48x32",
-         "--iters", "2", "--host", "--json", str(out)],
+         "--iters", "2", "--host", "--timeline", "--json", str(out)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
@@ -24,3 +24,5 @@ def test_stages_and_host_tables(tmp_path):
     assert result["intersections"] > 0
     assert "Self CPU" in done.stdout  # the torch.profiler table
     assert "(per forward call)" in done.stdout and "blend_forward_cpu" in done.stdout
+    timeline = done.stdout.split("event (one forward call, under the profiler)")[1]
+    assert "RasterizeGaussians" in timeline and "host" in timeline
