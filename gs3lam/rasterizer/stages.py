@@ -439,6 +439,13 @@ def cuda_bins(entries: torch.Tensor, layout: dict[str, int], n_isect: int, cam: 
     )
 
 
+def _projected(proj: Projection) -> tuple[int, ...]:
+    """Pointers of what the blends take of a projection: means2d, conics, depths and radii,
+    and the records where it has them (CUDA)."""
+    p = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
+    return p if proj.records is None else (*p, _ptr(proj.records))
+
+
 def blend(
     proj: Projection,
     bins: TileBins,
@@ -467,9 +474,8 @@ def blend(
     )
     outputs = (_ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
                _ptr(out.n_contrib), _ptr(out.alpha))  # fmt: skip
-    geometry = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
+    geometry = _projected(proj)
     if colors.is_cuda:
-        geometry = (*geometry, _ptr(proj.records))
         scratch = torch.empty(blend_scratch_floats(c), dtype=torch.float32, **kw)
         # The status of a call given a capacity: NaN outputs unless zero.
         status = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
@@ -560,9 +566,8 @@ def blend_backward(
     appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
     out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
-    projected = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
+    projected = _projected(proj)
     if colors.is_cuda:
-        projected = (*projected, _ptr(proj.records))
         records = (_ptr(bins.entry_keys), _ptr(bins.tile_order))
     else:
         records = (_ptr(packed),)
