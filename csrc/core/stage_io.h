@@ -96,6 +96,7 @@ struct TileBins {
 
 // What the blending stages read per Gaussian.
 struct BlendInputs {
+  // CPU only (null on CUDA, whose blends read the records).
   const float* means2d;     // [N, 2]
   const float* conics;      // [N, 3]
   const float* depths;      // [N]
@@ -178,16 +179,6 @@ GS3LAM_HD void count_tiles(const GaussianInputs& g, const Camera& cam, const Pro
   const Footprint f = footprint(cam, mean2d, conic, g.opacities[i], out.radii[i]);
   out.tiles_touched[i] = out.tile_sets != nullptr ? footprint_tile_set(cam, f, out.tile_sets[i])
                                                   : footprint_tile_count(cam, f);
-}
-
-// Projects Gaussian i and stores its outputs.
-GS3LAM_HD void project_one(const GaussianInputs& g, const Camera& cam, const ProjectOutputs& out,
-                           int64_t i) {
-  if (g.isotropic)
-    project_store<true>(g, cam, out, i);
-  else
-    project_store<false>(g, cam, out, i);
-  count_tiles(g, cam, out, i);
 }
 
 // Stores the input gradients of Gaussian i (zeros when it was culled) and adds

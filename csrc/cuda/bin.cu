@@ -41,42 +41,97 @@ __device__ uint32_t unused_key(int64_t n_tiles) {
   return static_cast<uint32_t>(n_tiles) << kReachBits;
 }
 
-// The Gaussian at depth rank j writes its entries at [offsets[j - 1],
+// A warp's entries are one run of slots (its lanes hold consecutive depth
+// ranks), staged in shared memory when they fit so that they reach global
+// memory in whole sectors: each lane's own slots are a few words apart from
+// its neighbours', which would make every store touch a dozen sectors.
+constexpr int kWarpStagedSlots = 512;
+
+// Row `bit / width` of a tile set (bit < 64, width <= 64) from 1 / width: the
+// quotient of bit + 0.5 lies at least 1 / 128 from an integer, far beyond the
+// rounding of the float reciprocal and product.
+__device__ __forceinline__ int set_row(int bit, float inv_width) {
+  return static_cast<int>((static_cast<float>(bit) + 0.5f) * inv_width);
+}
+
+// The Gaussian at depth rank j < n writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort; none at
 // or past capacity (a call whose count exceeds it fails, see report_kernel).
-__global__ void emit_entries_kernel(int64_t n, const FootprintRecord* footprints,
-                                    const int32_t* depth_order, const int64_t* offsets, int width,
-                                    int height, int64_t capacity, uint32_t* keys, int32_t* ids) {
+// n: the ranks that may touch a tile (culled Gaussians rank last). The tiles
+// come from the projection's tile set, or for a box of more than 64 tiles from
+// walking the footprint again.
+__global__ void __launch_bounds__(kThreads)
+    emit_entries_kernel(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
+                        const int32_t* depth_order, const int64_t* offsets, int width, int height,
+                        int64_t capacity, uint32_t* keys, int32_t* ids) {
+  __shared__ uint32_t staged_keys[kThreads / 32][kWarpStagedSlots];
+  __shared__ int32_t staged_ids[kThreads / 32][kWarpStagedSlots];
   const int64_t j = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (j >= n) return;
-  int64_t at = j == 0 ? 0 : offsets[j - 1];
-  const int64_t end = min(offsets[j], capacity);
-  // No slot to fill: a Gaussian that touches no tile (culled ones rank last, so
-  // whole warps leave here) or whose slots lie past the capacity. Decided on the
-  // coalesced offsets, before any of the Gaussian's attributes are gathered.
-  if (at >= end) return;
-  const int32_t i = depth_order[j];
-  const Camera cam = image_camera(width, height);
-  const FootprintRecord r = footprints[i];
-  const Footprint f = footprint(cam, Vec2{r.mean_conic.x, r.mean_conic.y},
-                                Sym2{r.mean_conic.z, r.mean_conic.w, r.conic_opacity.x},
-                                r.conic_opacity.y, __float_as_int(r.conic_opacity.z));
-  const int tiles_x = cam.tiles_x();
-  const int64_t n_tiles = static_cast<int64_t>(tiles_x) * cam.tiles_y();
-  for_each_tile_xy(f, [&](int tx, int ty) {
-    if (at < end) {
-      keys[at] = static_cast<uint32_t>(ty * tiles_x + tx) << kReachBits | warps_reached(f, tx, ty);
-      ids[at] = i;
+  const int lane = threadIdx.x % 32, warp = threadIdx.x / 32;
+  const int64_t first_rank = j - lane;
+  if (first_rank >= n) return;  // the whole warp
+  const int64_t begin = j < n && j > 0 ? offsets[j - 1] : 0;
+  const int64_t stop = j < n ? offsets[j] : 0;
+  // The warp's slots: [run_begin, run_end), those below the capacity written.
+  const int64_t run_begin = __shfl_sync(0xffffffffu, begin, 0);
+  const int last_lane = static_cast<int>(n - 1 - first_rank < 31 ? n - 1 - first_rank : 31);
+  const int64_t run_end = min(__shfl_sync(0xffffffffu, stop, last_lane), capacity);
+  const bool staged = run_end - run_begin <= kWarpStagedSlots;  // warp-uniform
+  const auto put = [&](int64_t slot, uint32_t key, int32_t id) {
+    if (staged) {
+      staged_keys[warp][slot - run_begin] = key;
+      staged_ids[warp][slot - run_begin] = id;
+    } else {
+      keys[slot] = key;
+      ids[slot] = id;
     }
-    ++at;
-  });
-  // The projection counted these tiles with the same (unfused) arithmetic, so
-  // the walk fills [offsets[j - 1], offsets[j]) exactly. Should the two ever
-  // disagree, a tile would be lost or listed empty, but no slot is written
-  // twice or left with the garbage that sends the tile ranges astray.
-  for (; at < end; ++at) {
-    keys[at] = unused_key(n_tiles);
-    ids[at] = 0;
+  };
+  int64_t at = begin;
+  const int64_t end = min(stop, capacity);
+  // No slot to fill: a Gaussian that touches no tile or whose slots lie past the
+  // capacity. Decided on the coalesced offsets, before any of its attributes are read.
+  if (at < end) {
+    const int32_t i = depth_order[j];
+    const TileBox box = boxes[i];
+    const Camera cam = image_camera(width, height);
+    const int tiles_x = cam.tiles_x();
+    const auto entry = [&](int tx, int ty) {
+      put(at,
+          static_cast<uint32_t>(ty * tiles_x + tx) << kReachBits |
+              warps_reached(box.px0, box.px1, box.py0, box.py1, tx, ty),
+          i);
+    };
+    if (box.tiles != 0) {
+      const int x0 = box.px0 / kTileSize, y0 = box.py0 / kTileSize;
+      const int set_width = box.px1 / kTileSize - x0 + 1;
+      const float inv_width = 1.0f / static_cast<float>(set_width);
+      for (uint64_t bits = box.tiles; bits != 0u && at < end; bits &= bits - 1u, ++at) {
+        const int bit = __ffsll(static_cast<long long>(bits)) - 1;
+        const int row = set_row(bit, inv_width);
+        entry(x0 + bit - row * set_width, y0 + row);
+      }
+    } else {
+      const FootprintRecord r = footprints[i];
+      const Footprint f = footprint(cam, Vec2{r.mean_conic.x, r.mean_conic.y},
+                                    Sym2{r.mean_conic.z, r.mean_conic.w, r.conic_opacity.x},
+                                    r.conic_opacity.y, __float_as_int(r.conic_opacity.z));
+      for_each_tile_xy(f, [&](int tx, int ty) {
+        if (at < end) entry(tx, ty);
+        ++at;
+      });
+    }
+    // The projection counted these tiles with the same (unfused) arithmetic, so
+    // the walk fills [offsets[j - 1], offsets[j]) exactly. Should the two ever
+    // disagree, a tile would be lost or listed empty, but no slot is written
+    // twice or left with the garbage that sends the tile ranges astray.
+    for (const uint32_t unused = unused_key(tile_count(width, height)); at < end; ++at)
+      put(at, unused, 0);
+  }
+  if (!staged) return;
+  __syncwarp();
+  for (int64_t s = lane; s < run_end - run_begin; s += 32) {
+    keys[run_begin + s] = staged_keys[warp][s];
+    ids[run_begin + s] = staged_ids[warp][s];
   }
 }
 
@@ -134,6 +189,7 @@ size_t presort_temp_bytes(int64_t n) {
 struct ReportReadback {
   ProjectionReport* host = nullptr;
   cudaEvent_t copied = nullptr;
+  bool pending = false;  // a copy queued and not yet read
 };
 
 ReportReadback& report_readback() {
@@ -163,6 +219,7 @@ void presort(int64_t n, const int64_t* tiles_touched, int64_t capacity, Projecti
                                cudaMemcpyDeviceToHost, stream),
                "intersection count");
     check_call(cudaEventRecord(readback.copied, stream), "intersection count");
+    readback.pending = true;
   }
   if (n > 0) {
     check_call(cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids,
@@ -182,8 +239,11 @@ void presort(int64_t n, const int64_t* tiles_touched, int64_t capacity, Projecti
 
 PresortReport read_report() {
   ReportReadback& readback = report_readback();
+  if (!readback.pending)
+    throw std::logic_error("gs3lam: read_report without a presort (no capacity) to read");
   check_call(cudaEventSynchronize(readback.copied), "intersection count");
-  return {readback.host->intersections, readback.host->status};
+  readback.pending = false;
+  return {readback.host->intersections, readback.host->status, readback.host->visible};
 }
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
@@ -195,11 +255,11 @@ size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
   return bytes;
 }
 
-void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* depth_order,
-                 const int64_t* offsets, int width, int height, int64_t n_isect,
-                 const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
-                 int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* starts,
-                 cudaStream_t stream) {
+void bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
+                 const int32_t* depth_order, const int64_t* offsets, int width, int height,
+                 int64_t n_isect, const int64_t* device_count, uint32_t* keys,
+                 uint32_t* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
+                 size_t temp_bytes, int64_t* starts, cudaStream_t stream) {
   const int64_t n_tiles = tile_count(width, height);
   if (n_isect == 0) {
     cudaMemsetAsync(starts, 0, sizeof(int64_t) * (n_tiles + 1), stream);
@@ -208,7 +268,7 @@ void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* de
   }
   if (n > 0) {  // none with room for some (a capacity): every slot is unused
     emit_entries_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-        n, footprints, depth_order, offsets, width, height, n_isect, keys, ids);
+        n, footprints, boxes, depth_order, offsets, width, height, n_isect, keys, ids);
     check_launch("tile entries");
   }
   if (device_count != nullptr) {

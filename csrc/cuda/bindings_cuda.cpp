@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <string>
+#include <tuple>
 #include <utility>
 
 #include "../pointers.h"
@@ -58,6 +59,16 @@ gs3lam::cuda::DecoderCeInputs decoder_ce_inputs(int64_t pixels, int features, in
           as<const int64_t>(targets)};
 }
 
+// What both CUDA blends read: a Gaussian's geometry and opacity from its
+// projection record, none of the per-array inputs the CPU blends take.
+gs3lam::BlendInputs cuda_blend_inputs(Ptr records, Ptr colors, Ptr features, int n_features,
+                                      Ptr background, Ptr sorted_ids, Ptr tile_starts) {
+  gs3lam::BlendInputs in = blend_inputs(0, 0, 0, 0, 0, colors, features, n_features, background,
+                                        sorted_ids, tile_starts);
+  in.records = as<const float>(records);
+  return in;
+}
+
 }  // namespace
 
 void bind_cuda(py::module_& m) {
@@ -72,7 +83,7 @@ void bind_cuda(py::module_& m) {
          Ptr opacities, Ptr colors, Ptr features, int n_features, Ptr background, Ptr viewmat,
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
          Ptr depths, Ptr radii, Ptr tiles_touched, Ptr sort_keys, Ptr sort_ids, Ptr footprints,
-         Ptr report) {
+         Ptr boxes, Ptr report) {
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),
@@ -81,10 +92,11 @@ void bind_cuda(py::module_& m) {
                                               n_features, as<const float>(background)};
         const gs3lam::ProjectOutputs out{as<float>(means2d), as<float>(conics), as<float>(depths),
                                          as<int32_t>(radii), as<int64_t>(tiles_touched)};
-        cu::project_forward(
-            g, appearance, device_camera(viewmat, K, width, height, near_plane, far_plane), out,
-            {as<uint32_t>(sort_keys), as<int32_t>(sort_ids), as<cu::FootprintRecord>(footprints)},
-            as<cu::ProjectionReport>(report), as_stream(stream));
+        cu::project_forward(g, appearance,
+                            device_camera(viewmat, K, width, height, near_plane, far_plane), out,
+                            {as<uint32_t>(sort_keys), as<int32_t>(sort_ids),
+                             as<cu::FootprintRecord>(footprints), as<cu::TileBox>(boxes)},
+                            as<cu::ProjectionReport>(report), as_stream(stream));
       },
       nogil);
 
@@ -106,7 +118,7 @@ void bind_cuda(py::module_& m) {
       [](int device) {
         DeviceGuard guard(device);
         const cu::PresortReport r = cu::read_report();
-        return std::make_pair(r.n_isect, r.status);
+        return std::make_tuple(r.n_isect, r.status, r.visible);
       },
       nogil);
 
@@ -115,13 +127,13 @@ void bind_cuda(py::module_& m) {
   });
   m.def(
       "bin_gaussians_cuda",
-      [](int device, Ptr stream, int64_t n, Ptr footprints, Ptr depth_order, Ptr offsets, int width,
-         int height, int64_t n_isect, Ptr device_count, Ptr keys, Ptr keys_sorted, Ptr ids,
-         Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr plan,
+      [](int device, Ptr stream, int64_t n, Ptr footprints, Ptr boxes, Ptr depth_order, Ptr offsets,
+         int width, int height, int64_t n_isect, Ptr device_count, Ptr keys, Ptr keys_sorted,
+         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr plan,
          int64_t min_chunk) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
-        cu::bin_entries(n, as<const cu::FootprintRecord>(footprints),
+        cu::bin_entries(n, as<const cu::FootprintRecord>(footprints), as<const cu::TileBox>(boxes),
                         as<const int32_t>(depth_order), as<const int64_t>(offsets), width, height,
                         n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
                         as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
@@ -140,19 +152,16 @@ void bind_cuda(py::module_& m) {
         [](int n_features) { return cu::blend_scratch_floats(n_features); });
   m.def(
       "blend_forward_cuda",
-      [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
-         Ptr radii, Ptr records, Ptr opacities, Ptr colors, Ptr features, int n_features,
-         Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr plan, Ptr scratch,
-         Ptr status, Ptr out_color, Ptr out_features, Ptr out_depth, Ptr out_transmittance,
-         Ptr out_n_contrib, Ptr out_alpha) {
+      [](int device, Ptr stream, int width, int height, Ptr records, Ptr colors, Ptr features,
+         int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr plan,
+         Ptr scratch, Ptr status, Ptr out_color, Ptr out_features, Ptr out_depth,
+         Ptr out_transmittance, Ptr out_n_contrib, Ptr out_alpha) {
         DeviceGuard guard(device);
         const gs3lam::BlendOutputs out{as<float>(out_color),       as<float>(out_features),
                                        as<float>(out_depth),       as<float>(out_transmittance),
                                        as<int32_t>(out_n_contrib), as<float>(out_alpha)};
-        gs3lam::BlendInputs in =
-            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
-                         background, sorted_ids, tile_starts);
-        in.records = as<const float>(records);
+        gs3lam::BlendInputs in = cuda_blend_inputs(records, colors, features, n_features,
+                                                   background, sorted_ids, tile_starts);
         in.entry_keys = as<const uint32_t>(entry_keys);
         in.status = as<const int32_t>(status);
         cu::blend_forward(width, height, in,
@@ -164,12 +173,11 @@ void bind_cuda(py::module_& m) {
 
   m.def(
       "blend_backward_cuda",
-      [](int device, Ptr stream, int width, int height, Ptr means2d, Ptr conics, Ptr depths,
-         Ptr radii, Ptr records, Ptr opacities, Ptr colors, Ptr features, int n_features,
-         Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys, Ptr tile_order,
-         Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features, Ptr up_depth,
-         Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities, Ptr d_colors,
-         Ptr d_features, Ptr d_background, bool geometry_only) {
+      [](int device, Ptr stream, int width, int height, Ptr records, Ptr colors, Ptr features,
+         int n_features, Ptr background, Ptr sorted_ids, Ptr tile_starts, Ptr entry_keys,
+         Ptr tile_order, Ptr transmittance, Ptr n_contrib, Ptr up_color, Ptr up_features,
+         Ptr up_depth, Ptr up_alpha, Ptr d_means2d, Ptr d_conics, Ptr d_depths, Ptr d_opacities,
+         Ptr d_colors, Ptr d_features, Ptr d_background, bool geometry_only) {
         DeviceGuard guard(device);
         const gs3lam::BlendGradients up{as<const float>(up_color), as<const float>(up_features),
                                         as<const float>(up_depth), as<const float>(up_alpha)};
@@ -177,10 +185,8 @@ void bind_cuda(py::module_& m) {
                                               as<float>(d_depths),     as<float>(d_opacities),
                                               as<float>(d_colors),     as<float>(d_features),
                                               as<float>(d_background), geometry_only};
-        gs3lam::BlendInputs in =
-            blend_inputs(means2d, conics, depths, radii, opacities, colors, features, n_features,
-                         background, sorted_ids, tile_starts);
-        in.records = as<const float>(records);
+        gs3lam::BlendInputs in = cuda_blend_inputs(records, colors, features, n_features,
+                                                   background, sorted_ids, tile_starts);
         in.entry_keys = as<const uint32_t>(entry_keys);
         in.tile_order = as<const int32_t>(tile_order);
         cu::blend_backward(width, height, in, as<const float>(transmittance),

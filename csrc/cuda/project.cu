@@ -43,6 +43,14 @@ __device__ int32_t input_status(int64_t i, const GaussianInputs& g, const Appear
   return bad;
 }
 
+// Gaussian i projected (project_store's arithmetic, kept in registers).
+__device__ __forceinline__ ProjectedGaussian project_at(const GaussianInputs& g, const Camera& cam,
+                                                        int64_t i) {
+  return g.isotropic
+             ? project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i, g.scales + i, true)
+             : project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i, g.scales + 3 * i, false);
+}
+
 __global__ void __launch_bounds__(kThreads)
     project_forward_kernel(GaussianInputs g, AppearanceInputs appearance, DeviceCamera dcam,
                            ProjectOutputs out, BinningInputs binning, ProjectionReport* report) {
@@ -51,24 +59,41 @@ __global__ void __launch_bounds__(kThreads)
   if (bad) atomicOr(&report->status, bad);  // rare: no contention in practice
   unsigned long long touched = 0;
   if (i < g.n) {
-    project_one(g, load_camera(dcam), out, i);
-    touched = static_cast<unsigned long long>(out.tiles_touched[i]);
-    binning.keys[i] = touched > 0 ? depth_key_bits(out.depths[i]) : kCulledDepthKey;
+    const Camera cam = load_camera(dcam);
+    const ProjectedGaussian p = project_at(g, cam, i);
+    const float opacity = g.opacities[i];
+    const Footprint f = footprint(cam, p.mean2d, p.conic, opacity, p.radius);
+    TileSet set;
+    touched = static_cast<unsigned long long>(footprint_tile_set(cam, f, set));
+    if (out.means2d != nullptr) {  // stages.project(); rasterize() reads the records
+      out.means2d[2 * i] = p.mean2d.x;
+      out.means2d[2 * i + 1] = p.mean2d.y;
+      out.conics[3 * i] = p.conic.a;
+      out.conics[3 * i + 1] = p.conic.b;
+      out.conics[3 * i + 2] = p.conic.c;
+      out.depths[i] = p.depth;
+    }
+    out.radii[i] = p.radius;
+    out.tiles_touched[i] = static_cast<int64_t>(touched);
+    binning.keys[i] = touched > 0 ? depth_key_bits(p.depth) : kCulledDepthKey;
     binning.ids[i] = static_cast<int32_t>(i);
     if (touched > 0) {
-      const float* m = out.means2d + 2 * i;
-      const float* c = out.conics + 3 * i;
-      binning.footprints[i] = {
-          make_float4(m[0], m[1], c[0], c[1]),
-          make_float4(c[2], g.opacities[i], __int_as_float(out.radii[i]), out.depths[i])};
+      binning.footprints[i] = {make_float4(p.mean2d.x, p.mean2d.y, p.conic.a, p.conic.b),
+                               make_float4(p.conic.c, opacity, __int_as_float(p.radius), p.depth)};
+      const auto pixel = [](float v) { return static_cast<uint16_t>(v); };
+      binning.boxes[i] = {set.width > 0 ? set.mask : 0u, pixel(f.px0), pixel(f.px1), pixel(f.py0),
+                          pixel(f.py1)};
     }
   }
-  // The intersection count: one atomic per block.
+  // The visible Gaussians and the intersections: one atomic each per block.
+  const int visible = __syncthreads_count(touched > 0);
   using Sum = cub::BlockReduce<unsigned long long, kThreads>;
   __shared__ typename Sum::TempStorage sum;
   const unsigned long long block_total = Sum(sum).Sum(touched);
-  if (threadIdx.x == 0 && block_total != 0)
+  if (threadIdx.x == 0 && block_total != 0) {
+    atomicAdd(&report->visible, visible);
     atomicAdd(reinterpret_cast<unsigned long long*>(&report->intersections), block_total);
+  }
 }
 
 // Per-Gaussian input gradients, and the pose gradient reduced in the block

@@ -32,12 +32,14 @@ struct AppearanceInputs {
 
 // What the projection reports to binning, in one 16-byte block of device
 // memory that the host reads in one transfer: the InputStatus bits
-// (core/stage_io.h; set, never cleared, by the kernels) and the intersection
-// count (the sum of tiles_touched), summed in the kernel so that the host
-// need not wait for the depth sort to learn it.
+// (core/stage_io.h; set, never cleared, by the kernels), the Gaussians that
+// touch a tile (they rank first in the depth order, so tile emission need
+// not visit the rest) and the intersection count (the sum of tiles_touched),
+// summed in the kernel so that the host need not wait for the depth sort to
+// learn them.
 struct ProjectionReport {
   int32_t status;
-  int32_t unused;
+  int32_t visible;
   int64_t intersections;
 };
 static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
@@ -51,15 +53,27 @@ struct alignas(16) FootprintRecord {
   float4 conic_opacity;  // conic c, opacity, radius (int bits), depth
 };
 
+// What tile emission reads of a Gaussian that touches a tile, written by the
+// projection as it counts the tiles: the footprint's pixel box (inclusive;
+// core/bin.h Footprint), for the warps each entry reaches, and the tiles as a
+// set over the box's tile rect (core/bin.h TileSet, bit (ty - y0) * width +
+// (tx - x0)); 0 when the rect has more than 64 tiles, whose footprint emission
+// walks again from the FootprintRecord.
+struct alignas(16) TileBox {
+  uint64_t tiles;
+  uint16_t px0, px1, py0, py1;  // images are at most 32768 pixels across
+};
+
 // What the projection writes for binning as it goes (saving passes over the
 // Gaussians): the depth sort's keys [N], the depth's bits (kCulledDepthKey,
 // after every depth, for a Gaussian that touches no tile), and ids [N] = 0,
-// 1, ..., N - 1; and footprints [N], written for the Gaussians that touch a
-// tile only, which tile emission and both blends read.
+// 1, ..., N - 1; and, for the Gaussians that touch a tile only, footprints
+// [N], which both blends read, and boxes [N], which tile emission reads.
 struct BinningInputs {
   uint32_t* keys;
   int32_t* ids;
   FootprintRecord* footprints;
+  TileBox* boxes;
 };
 constexpr uint32_t kCulledDepthKey = 0xffffffffu;
 
@@ -84,10 +98,12 @@ void presort(int64_t n, const int64_t* tiles_touched, int64_t capacity, Projecti
              int64_t* offsets, void* temp, size_t temp_bytes, cudaStream_t stream);
 
 // Waits for the report that the last presort without a capacity, on this host
-// thread and the current device, copied, and returns it.
+// thread and the current device, copied, and returns it; std::logic_error when
+// no such presort was queued since the last read.
 struct PresortReport {
   int64_t n_isect;
   int32_t status;
+  int32_t visible;
 };
 PresortReport read_report();
 
@@ -99,12 +115,14 @@ PresortReport read_report();
 // device_count: null when n_isect is the intersection count; else n_isect is a
 // capacity and *device_count the count (ProjectionReport::intersections, on the
 // device): the entries past it are unused, those past the capacity dropped.
+// n: the depth ranks to emit the entries of, the visible count
+// (ProjectionReport::visible) or, where the host has not read it, all N.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
-void bin_entries(int64_t n, const FootprintRecord* footprints, const int32_t* depth_order,
-                 const int64_t* offsets, int width, int height, int64_t n_isect,
-                 const int64_t* device_count, uint32_t* keys, uint32_t* keys_sorted, int32_t* ids,
-                 int32_t* ids_sorted, void* temp, size_t temp_bytes, int64_t* tile_starts,
-                 cudaStream_t stream);
+void bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
+                 const int32_t* depth_order, const int64_t* offsets, int width, int height,
+                 int64_t n_isect, const int64_t* device_count, uint32_t* keys,
+                 uint32_t* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
+                 size_t temp_bytes, int64_t* tile_starts, cudaStream_t stream);
 
 // The forward blend's work (blend_plan.cuh) from tile_starts, into a plan
 // buffer of blend_plan_layout(n_tiles).words int32: the blocks and what each

@@ -28,19 +28,21 @@ constexpr uint32_t kReachMask = (1u << kReachBits) - 1u;
 // Images of up to 32768 x 32768 pixels (validation.py) have under 2^22 tiles.
 static_assert(kReachBits + 23 <= 32, "the reach bits and a tile id (and n_tiles) share 32 bits");
 
-// Bit w set: the footprint's pixel box (core/bin.h, clamped to the image) meets the
-// 8 x 4 pixels of warp w in tile (tx, ty). Outside that box a pixel finds alpha below
-// 1/255 or is beyond the 3-sigma cut (to the float rounding of the box: a needle a
-// pixel or so wide and 100 across may have a faint pixel just outside, which the CPU's
-// blend clips to the same box), so a warp whose bit is clear skips the entry.
-__device__ __forceinline__ uint32_t warps_reached(const Footprint& f, int tx, int ty) {
+// Bit w set: the footprint's pixel box [px0, px1] x [py0, py1] (core/bin.h, clamped
+// to the image; whole pixels) meets the 8 x 4 pixels of warp w in tile (tx, ty).
+// Outside that box a pixel finds alpha below 1/255 or is beyond the 3-sigma cut (to
+// the float rounding of the box: a needle a pixel or so wide and 100 across may have a
+// faint pixel just outside, which the CPU's blend clips to the same box), so a warp
+// whose bit is clear skips the entry.
+__device__ __forceinline__ uint32_t warps_reached(int px0, int px1, int py0, int py1, int tx,
+                                                  int ty) {
   uint32_t bits = 0u;
 #pragma unroll
   for (int w = 0; w < kWarps; ++w) {
-    const float x0 = static_cast<float>(tx * kTileSize + (w % kWarpsAcross) * kWarpWidth);
-    const float y0 = static_cast<float>(ty * kTileSize + (w / kWarpsAcross) * kWarpHeight);
-    const bool meets = (f.px0 <= x0 + (kWarpWidth - 1)) & (f.px1 >= x0) &
-                       (f.py0 <= y0 + (kWarpHeight - 1)) & (f.py1 >= y0);
+    const int x0 = tx * kTileSize + (w % kWarpsAcross) * kWarpWidth;
+    const int y0 = ty * kTileSize + (w / kWarpsAcross) * kWarpHeight;
+    const bool meets = (px0 <= x0 + (kWarpWidth - 1)) & (px1 >= x0) &
+                       (py0 <= y0 + (kWarpHeight - 1)) & (py1 >= y0);
     bits |= static_cast<uint32_t>(meets) << w;
   }
   return bits;

@@ -31,11 +31,12 @@ def forward(
     CUDA device). The Projection comes without the depth sort's scratch."""
     dev, n, c = means.device, means.shape[0], features.shape[1]
     h, w = cam.height, cam.width
-    scratch_layout = stages.presort_layout(n, stages.blend_scratch_floats(c))
+    scratch_layout = stages.presort_layout(n, stages.blend_scratch_floats(c), projected=False)
     outputs = stages.allocate(stages.projection_layout(n), dev)
     presort = stages.allocate(scratch_layout, dev)
     appearance = (colors, features, background)
-    stages.launch_projection(means, quats, scales, opacities, cam, appearance, outputs, presort)
+    stages.launch_projection(means, quats, scales, opacities, cam, appearance, outputs, presort,
+                             projected=False)  # fmt: skip
     o = stages.part_pointers(outputs, stages.projection_layout(n))
     stages.launch_presort(dev, n, presort, o["report"], capacity)
 
@@ -43,14 +44,15 @@ def forward(
     kw = {"device": dev, "dtype": torch.float32}
     color, feats = torch.empty(h, w, 3, **kw), torch.empty(h, w, c, **kw)
     depth, alpha = torch.empty(h, w, **kw), torch.empty(h, w, 1, **kw)
-    n_isect = stages.read_count(dev, capacity)  # the call's one host sync (none with a capacity)
+    # The call's one host sync (none with a capacity).
+    n_isect, ranks = stages.read_count(dev, n, capacity)
     layout = stages.bins_layout(n_isect, w, h, w * h)
     entries = stages.allocate(layout, dev)
-    stages.launch_binning(dev, n, presort, o["records"], o["report"], n_isect, capacity, cam,
-                          entries, layout)  # fmt: skip
+    stages.launch_binning(dev, n, ranks, presort, o["records"], o["report"], n_isect, capacity,
+                          cam, entries, layout)  # fmt: skip
     e = stages.part_pointers(entries, layout)
     stages.launch_blend(
-        cam, (0, 0, 0, o["radii"], o["records"]), opacities, colors, features, background,
+        cam, (o["records"],), colors, features, background,
         (e["ids_sorted"], e["starts"], e["keys_sorted"], e["plan"]),
         presort.data_ptr() + scratch_layout["blend"], 0 if capacity is None else o["report"],
         (color.data_ptr(), feats.data_ptr() if c else 0, depth.data_ptr(), e["transmittance"],

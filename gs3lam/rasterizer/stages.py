@@ -191,16 +191,20 @@ def _presort_temp_bytes(n: int) -> int:
 
 
 @functools.lru_cache(maxsize=16)
-def presort_layout(n: int, blend_floats: int = 0) -> dict[str, int]:
-    """The rest of a CUDA projection's outputs and the binning's scratch: means2d [N, 2],
-    conics [N, 3], depths [N] (float32), tiles_touched [N] (int64); the depth sort's keys
-    (uint32 bits, written by the projection) and keys_sorted, its ids (iota, written by the
-    projection) and depth_order (int32); the prefix sums (offsets, int64), CUB's temporary
-    storage (temp) and `blend_floats` floats of the blend's scratch (rasterize() takes it
-    from here)."""
-    return _layout(means2d=8 * n, conics=12 * n, depths=4 * n, tiles_touched=8 * n, keys=4 * n,
-                   keys_sorted=4 * n, ids=4 * n, depth_order=4 * n, offsets=8 * n,
-                   temp=_presort_temp_bytes(n), blend=4 * blend_floats)  # fmt: skip
+def presort_layout(n: int, blend_floats: int = 0, projected: bool = True) -> dict[str, int]:
+    """The rest of a CUDA projection's outputs and the binning's scratch: tiles_touched [N]
+    (int64); the depth sort's keys (uint32 bits, written by the projection) and
+    keys_sorted, its ids (iota, written by the projection) and depth_order (int32); the
+    prefix sums (offsets, int64); the boxes tile emission reads ([N] x 16 bytes,
+    csrc/cuda/stages.h TileBox, written by the projection); CUB's temporary storage
+    (temp); `blend_floats` floats of the blend's scratch (rasterize() takes it from here)
+    and, when `projected`, means2d [N, 2], conics [N, 3] and depths [N] (float32;
+    rasterize()'s blends read the records instead). The parts before `blend` lie where
+    they do in every such layout of n."""
+    more = {"means2d": 8 * n, "conics": 12 * n, "depths": 4 * n} if projected else {}
+    return _layout(tiles_touched=8 * n, keys=4 * n, keys_sorted=4 * n, ids=4 * n,
+                   depth_order=4 * n, offsets=8 * n, boxes=16 * n, temp=_presort_temp_bytes(n),
+                   blend=4 * blend_floats, **more)  # fmt: skip
 
 
 def launch_projection(
@@ -212,19 +216,24 @@ def launch_projection(
     checked: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None,
     outputs: torch.Tensor,
     presort: torch.Tensor,
+    projected: bool = True,
 ) -> None:
-    """The CUDA projection into `outputs` (projection_layout) and `presort` (presort_layout)."""
+    """The CUDA projection into `outputs` (projection_layout) and `presort`
+    (presort_layout; without `projected`, one that has no means2d, conics or depths, which
+    are then not written)."""
     n = means.shape[0]
     colors, features, background = checked if checked is not None else (None, None, None)
     n_features = 0 if features is None else features.shape[1]
     o = part_pointers(outputs, projection_layout(n))
     p = part_pointers(presort, presort_layout(n))
+    if not projected:
+        p.update(means2d=0, conics=0, depths=0)
     native().project_forward_cuda(
         means.device.index, cuda_stream(means.device), n, _ptr(means), _ptr(quats),
         _ptr(scales), scales.shape[1] == 1, _ptr(opacities), _ptr(colors), _ptr(features),
         n_features, _ptr(background), _ptr(cam.viewmat), _ptr(cam.K), cam.width, cam.height,
         cam.near, cam.far, p["means2d"], p["conics"], p["depths"], o["radii"],
-        p["tiles_touched"], p["keys"], p["ids"], o["records"], o["report"],
+        p["tiles_touched"], p["keys"], p["ids"], o["records"], p["boxes"], o["report"],
     )  # fmt: skip
 
 
@@ -338,11 +347,11 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     dev, n = proj.radii.device, proj.radii.shape[0]
     report = _ptr(proj.report)
     launch_presort(dev, n, proj.presort, report, capacity)
-    n_isect = read_count(dev, capacity)
+    n_isect, ranks = read_count(dev, n, capacity)
     layout = bins_layout(n_isect, cam.width, cam.height, 0)
     entries = allocate(layout, dev)
-    launch_binning(dev, n, proj.presort, _ptr(proj.records), report, n_isect, capacity, cam,
-                   entries, layout)  # fmt: skip
+    launch_binning(dev, n, ranks, proj.presort, _ptr(proj.records), report, n_isect, capacity,
+                   cam, entries, layout)  # fmt: skip
     return cuda_bins(entries, layout, n_isect, cam, None if capacity is None else proj.report)
 
 
@@ -363,14 +372,16 @@ def launch_presort(device: torch.device, n: int, presort: torch.Tensor, report: 
     )  # fmt: skip
 
 
-def read_count(device: torch.device, capacity: int | None) -> int:
-    """The intersections to make room for: the count the report brings (waiting for it;
-    ValueError for an input the projection found non-finite), or the capacity."""
+def read_count(device: torch.device, n: int, capacity: int | None) -> tuple[int, int]:
+    """The intersections to make room for and the depth ranks of n Gaussians that tile
+    emission visits: the counts the report brings (the intersections and the visible
+    Gaussians; waiting for them; ValueError for an input the projection found non-finite),
+    or the capacity and all n."""
     if capacity is not None:
-        return capacity
-    n_isect, status = native().read_report_cuda(device.index)
+        return capacity, n
+    n_isect, status, visible = native().read_report_cuda(device.index)
     raise_for_input_status(status)
-    return n_isect
+    return n_isect, visible
 
 
 @functools.lru_cache(maxsize=64)
@@ -398,11 +409,12 @@ def bins_layout(n_isect: int, width: int, height: int, pixels: int) -> dict[str,
                    plan=4 * words, transmittance=4 * pixels, n_contrib=4 * pixels)  # fmt: skip
 
 
-def launch_binning(device: torch.device, n: int, presort: torch.Tensor, records: int,
-                   report: int, n_isect: int, capacity: int | None, cam: Camera,
+def launch_binning(device: torch.device, n: int, ranks: int, presort: torch.Tensor,
+                   records: int, report: int, n_isect: int, capacity: int | None, cam: Camera,
                    entries: torch.Tensor, layout: dict[str, int]) -> None:  # fmt: skip
-    """Queues tile emission, the tile sort, the tile ranges and the blend plan into
-    `entries` (bins_layout). records, report: pointers of the projection's."""
+    """Queues tile emission (for the first `ranks` of the n Gaussians in depth order; see
+    read_count), the tile sort, the tile ranges and the blend plan into `entries`
+    (bins_layout). records, report: pointers of the projection's."""
     p = part_pointers(presort, presort_layout(n))
     temp, sort_bytes = p["temp"], _tile_sort_temp_bytes(n_isect, cam.width, cam.height)
     more_temp = None  # the tile sort's storage, where the depth sort's is short
@@ -412,9 +424,10 @@ def launch_binning(device: torch.device, n: int, presort: torch.Tensor, records:
     e = part_pointers(entries, layout)
     device_count = 0 if capacity is None else report + 8  # ProjectionReport::intersections
     native().bin_gaussians_cuda(
-        device.index, cuda_stream(device), n, records, p["depth_order"], p["offsets"],
-        cam.width, cam.height, n_isect, device_count, e["keys"], e["keys_sorted"], e["ids"],
-        e["ids_sorted"], temp, sort_bytes, e["starts"], e["plan"], SPLIT_MIN_CHUNK,
+        device.index, cuda_stream(device), ranks, records, p["boxes"], p["depth_order"],
+        p["offsets"], cam.width, cam.height, n_isect, device_count, e["keys"],
+        e["keys_sorted"], e["ids"], e["ids_sorted"], temp, sort_bytes, e["starts"], e["plan"],
+        SPLIT_MIN_CHUNK,
     )  # fmt: skip
 
 
@@ -439,11 +452,13 @@ def cuda_bins(entries: torch.Tensor, layout: dict[str, int], n_isect: int, cam: 
     )
 
 
-def _projected(proj: Projection) -> tuple[int, ...]:
-    """Pointers of what the blends take of a projection: means2d, conics, depths and radii,
-    and the records where it has them (CUDA)."""
-    p = (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii))
-    return p if proj.records is None else (*p, _ptr(proj.records))
+def _projected(proj: Projection, opacities: torch.Tensor) -> tuple[int, ...]:
+    """Pointers of what the blends read of a projection: on CUDA its records (which hold the
+    opacities too), on the CPU means2d, conics, depths, radii and the opacities."""
+    if proj.records is not None:
+        return (_ptr(proj.records),)
+    return (_ptr(proj.means2d), _ptr(proj.conics), _ptr(proj.depths), _ptr(proj.radii),
+            _ptr(opacities))  # fmt: skip
 
 
 def blend(
@@ -474,18 +489,18 @@ def blend(
     )
     outputs = (_ptr(out.color), _ptr(out.features), _ptr(out.depth), _ptr(out.transmittance),
                _ptr(out.n_contrib), _ptr(out.alpha))  # fmt: skip
-    geometry = _projected(proj)
+    geometry = _projected(proj, opacities)
     if colors.is_cuda:
         scratch = torch.empty(blend_scratch_floats(c), dtype=torch.float32, **kw)
         # The status of a call given a capacity: NaN outputs unless zero.
         status = _ptr(bins.status) if isinstance(bins.status, torch.Tensor) else 0
         tiles = (_ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(bins.entry_keys),
                  _ptr(bins.blend_plan))  # fmt: skip
-        launch_blend(cam, geometry, opacities, colors, features, background, tiles,
-                     scratch.data_ptr(), status, outputs)  # fmt: skip
+        launch_blend(cam, geometry, colors, features, background, tiles, scratch.data_ptr(),
+                     status, outputs)  # fmt: skip
         return out
     status = native().blend_forward_cpu(
-        w, h, n, *geometry, _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
+        w, h, n, *geometry, _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts), _ptr(packed), bins.packed is not None,
         *outputs, _threads(),
     )  # fmt: skip
@@ -499,18 +514,18 @@ def blend(
     return out
 
 
-def launch_blend(cam: Camera, geometry: tuple[int, ...], opacities: torch.Tensor,
-                 colors: torch.Tensor, features: torch.Tensor, background: torch.Tensor,
-                 tiles: tuple[int, ...], scratch: int, status: int,
-                 outputs: tuple[int, ...]) -> None:  # fmt: skip
-    """Queues the CUDA forward blend. geometry: pointers of the projection's means2d, conics,
-    depths, radii and records; tiles: of the bins' sorted ids, tile starts, entry keys and blend
-    plan; scratch: blend_scratch_floats floats; status: the report of a call given a
-    capacity, else 0; outputs: of color, features, depth, transmittance, n_contrib, alpha."""
+def launch_blend(cam: Camera, records: tuple[int], colors: torch.Tensor,
+                 features: torch.Tensor, background: torch.Tensor, tiles: tuple[int, ...],
+                 scratch: int, status: int, outputs: tuple[int, ...]) -> None:  # fmt: skip
+    """Queues the CUDA forward blend. records: a pointer of the projection's records (in a
+    tuple, as _projected gives it); tiles: of the bins' sorted ids, tile starts, entry keys
+    and blend plan; scratch: blend_scratch_floats floats; status: the report of a call given
+    a capacity, else 0; outputs: of color, features, depth, transmittance, n_contrib,
+    alpha."""
     native().blend_forward_cuda(
-        colors.device.index, cuda_stream(colors.device), cam.width, cam.height, *geometry,
-        _ptr(opacities), _ptr(colors), _ptr(features), features.shape[1], _ptr(background),
-        *tiles, scratch, status, *outputs,
+        colors.device.index, cuda_stream(colors.device), cam.width, cam.height, *records,
+        _ptr(colors), _ptr(features), features.shape[1], _ptr(background), *tiles, scratch,
+        status, *outputs,
     )  # fmt: skip
 
 
@@ -566,14 +581,14 @@ def blend_backward(
     appearance = _buffers(colors.device, (m,), (m, 3), (m, c), (b,))
     out = BlendGrads(*geometry, *appearance)
     size = (cam.width, cam.height) if colors.is_cuda else (cam.width, cam.height, n)
-    projected = _projected(proj)
+    projected = _projected(proj, opacities)
     if colors.is_cuda:
         records = (_ptr(bins.entry_keys), _ptr(bins.tile_order))
     else:
         records = (_ptr(packed),)
     _launch(
         "blend_backward", colors,
-        *size, *projected, _ptr(opacities), _ptr(colors), _ptr(features), c, _ptr(background),
+        *size, *projected, _ptr(colors), _ptr(features), c, _ptr(background),
         _ptr(bins.sorted_ids), _ptr(bins.tile_starts), *records, _ptr(transmittance),
         _ptr(n_contrib), _ptr(grad_color), _ptr(grad_features), _ptr(grad_depth),
         _ptr(grad_alpha), _ptr(out.means2d), _ptr(out.conics), _ptr(out.depths),

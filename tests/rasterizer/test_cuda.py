@@ -239,6 +239,77 @@ def test_warp_tags_change_no_pixel(which):
         assert rel_l2(getattr(grads[0], k), getattr(grads[1], k)) <= 1e-5, k
 
 
+def sized_scene(n: int, largest: float, seed: int = 6, w: int = 320, h: int = 240):
+    """Round Gaussians of a pixel or two up to `largest` of the image across, at opacity
+    0.9, most of them in view."""
+    import math
+
+    from .scenes import scene_from_camera_space
+
+    g = torch.Generator().manual_seed(seed)
+    f = 250.0
+    z = 1.0 + 3.0 * torch.rand(n, generator=g, dtype=torch.float64)
+    u = -8 + (w + 16) * torch.rand(n, generator=g, dtype=torch.float64)
+    v = -8 + (h + 16) * torch.rand(n, generator=g, dtype=torch.float64)
+    p = torch.stack([(u - (w - 1) / 2) * z / f, (v - (h - 1) / 2) * z / f, z], dim=-1)
+    smallest = 0.004
+    scales = torch.exp(math.log(smallest) + math.log(largest / smallest)
+                       * torch.rand(n, 1, generator=g, dtype=torch.float64))  # fmt: skip
+    return scene_from_camera_space(p, scales, torch.full((n,), 0.9, dtype=torch.float64),
+                                   seed=seed, width=w, height=h, focal=f)  # fmt: skip
+
+
+@pytest.mark.parametrize("largest", [0.01, 0.3])
+def test_bins_are_the_cpus_of_the_same_projection(largest):
+    """Tile emission writes a warp's entries (32 depth ranks) through shared memory when
+    they fit its 512 slots, else straight to global memory (bin.cu): small Gaussians take
+    the first way, a scene with large ones the second too. Either way the CUDA bins are
+    what the CPU's binning makes of the same projection: the same ids in each tile, in
+    the same order."""
+    from gs3lam.rasterizer import stages
+
+    scene = sized_scene(4000, largest)
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam)
+    gpu = stages.bin_gaussians(proj, cam)
+    touched = proj.tiles_touched.cpu()
+    # The entries of each warp of emission: 32 ranks of the depth order, culled last.
+    depth = torch.where(touched > 0, proj.depths.cpu(), torch.inf)
+    ranked = touched[torch.sort(depth, stable=True).indices]
+    runs = torch.nn.functional.pad(ranked, (0, -ranked.numel() % 32)).view(-1, 32).sum(1)
+    assert (int(runs.max()) > 512) == (largest > 0.1), int(runs.max())
+    on_cpu = stages.Projection(
+        radii=proj.radii.cpu(), opacities=s["opacities"].cpu(), means2d=proj.means2d.cpu(),
+        conics=proj.conics.cpu(), depths=proj.depths.cpu(), tiles_touched=touched,
+    )  # fmt: skip
+    cpu_cam = stages.Camera(scene.viewmat, scene.K, cam.width, cam.height, cam.near, cam.far)
+    cpu = stages.bin_gaussians(on_cpu, cpu_cam)
+    assert int(gpu.intersections) == int(cpu.intersections) == int(touched.sum())
+    assert torch.equal(gpu.tile_starts.cpu(), cpu.tile_starts)
+    assert torch.equal(gpu.sorted_ids.cpu(), cpu.sorted_ids)
+
+
+def test_the_report_brings_the_visible_count_once():
+    """The projection's report carries the Gaussians that touch a tile (tile emission visits
+    those depth ranks only) besides the intersection count; it is read once per presort."""
+    from gs3lam.rasterizer import stages
+    from gs3lam.rasterizer._native import native as native_module
+
+    scene = sized_scene(3000, 0.05)
+    s = {k: (v.cuda() if isinstance(v, torch.Tensor) else v) for k, v in vars(scene).items()}
+    cam = stages.Camera(s["viewmat"], s["K"], s["width"], s["height"], s["near"], s["far"])
+    proj = stages.project(s["means"], s["quats"], s["scales"], s["opacities"], cam)
+    dev = s["means"].device
+    stages.launch_presort(dev, scene.n, proj.presort, proj.report.data_ptr(), None)
+    n_isect, status, visible = native_module().read_report_cuda(dev.index)
+    touched = proj.tiles_touched.cpu()
+    assert (n_isect, status) == (int(touched.sum()), 0)
+    assert visible == int((touched > 0).sum()) and 0 < visible < scene.n
+    with pytest.raises(RuntimeError, match="read_report without a presort"):
+        native_module().read_report_cuda(dev.index)
+
+
 @pytest.mark.parametrize("capacity", [None, "exact", "short"])
 def test_rasterize_is_the_stages_in_turn(capacity):
     """rasterize()'s CUDA forward (cuda_forward.py) makes fewer allocations, in another
