@@ -248,24 +248,25 @@ PresortReport read_report() {
 
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height) {
   size_t bytes = 0;
-  cub::DeviceRadixSort::SortPairs(
-      nullptr, bytes, static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr),
-      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), n_isect, kReachBits,
-      kReachBits + tile_bits(width, height));
+  cub::DoubleBuffer<uint32_t> keys(nullptr, nullptr);
+  cub::DoubleBuffer<int32_t> ids(nullptr, nullptr);
+  cub::DeviceRadixSort::SortPairs(nullptr, bytes, keys, ids, n_isect, kReachBits,
+                                  kReachBits + tile_bits(width, height));
   return bytes;
 }
 
-void bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
-                 const int32_t* depth_order, const int64_t* offsets, int width, int height,
-                 int64_t n_isect, const int64_t* device_count, uint32_t* keys,
-                 uint32_t* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
-                 size_t temp_bytes, int64_t* starts, cudaStream_t stream) {
+int bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
+                const int32_t* depth_order, const int64_t* offsets, int width, int height,
+                int64_t n_isect, const int64_t* device_count, EntryBuffers entries, void* temp,
+                size_t temp_bytes, int64_t* starts, cudaStream_t stream) {
   const int64_t n_tiles = tile_count(width, height);
   if (n_isect == 0) {
     cudaMemsetAsync(starts, 0, sizeof(int64_t) * (n_tiles + 1), stream);
     check_launch("tile ranges");
-    return;
+    return 0;
   }
+  uint32_t* keys = entries.keys[0];
+  int32_t* ids = entries.ids[0];
   if (n > 0) {  // none with room for some (a capacity): every slot is unused
     emit_entries_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
         n, footprints, boxes, depth_order, offsets, width, height, n_isect, keys, ids);
@@ -276,14 +277,18 @@ void bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* bo
         n_isect, device_count, n_tiles, keys, ids);
     check_launch("unused entries");
   }
+  // Sorted between the two pairs, with no copy of them in CUB's storage.
+  cub::DoubleBuffer<uint32_t> key_pair(keys, entries.keys[1]);
+  cub::DoubleBuffer<int32_t> id_pair(ids, entries.ids[1]);
   check_call(
-      cub::DeviceRadixSort::SortPairs(temp, temp_bytes, keys, keys_sorted, ids, ids_sorted, n_isect,
-                                      kReachBits, kReachBits + tile_bits(width, height), stream),
+      cub::DeviceRadixSort::SortPairs(temp, temp_bytes, key_pair, id_pair, n_isect, kReachBits,
+                                      kReachBits + tile_bits(width, height), stream),
       "tile sort");
   check_launch("tile sort");
-  tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(n_isect, n_tiles,
-                                                                             keys_sorted, starts);
+  tile_starts_kernel<<<blocks_for(n_isect, kThreads), kThreads, 0, stream>>>(
+      n_isect, n_tiles, key_pair.Current(), starts);
   check_launch("tile ranges");
+  return key_pair.selector;
 }
 
 }  // namespace gs3lam::cuda

@@ -128,19 +128,21 @@ void bind_cuda(py::module_& m) {
   m.def(
       "bin_gaussians_cuda",
       [](int device, Ptr stream, int64_t n, Ptr footprints, Ptr boxes, Ptr depth_order, Ptr offsets,
-         int width, int height, int64_t n_isect, Ptr device_count, Ptr keys, Ptr keys_sorted,
-         Ptr ids, Ptr ids_sorted, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr plan,
-         int64_t min_chunk) {
+         int width, int height, int64_t n_isect, Ptr device_count, Ptr keys0, Ptr keys1, Ptr ids0,
+         Ptr ids1, Ptr temp, size_t temp_bytes, Ptr tile_starts, Ptr plan, int64_t min_chunk) {
         DeviceGuard guard(device);
         const cudaStream_t s = as_stream(stream);
-        cu::bin_entries(n, as<const cu::FootprintRecord>(footprints), as<const cu::TileBox>(boxes),
-                        as<const int32_t>(depth_order), as<const int64_t>(offsets), width, height,
-                        n_isect, as<const int64_t>(device_count), as<uint32_t>(keys),
-                        as<uint32_t>(keys_sorted), as<int32_t>(ids), as<int32_t>(ids_sorted),
-                        as<void>(temp), temp_bytes, as<int64_t>(tile_starts), s);
+        const cu::EntryBuffers entries{{as<uint32_t>(keys0), as<uint32_t>(keys1)},
+                                       {as<int32_t>(ids0), as<int32_t>(ids1)}};
+        const int sorted = cu::bin_entries(
+            n, as<const cu::FootprintRecord>(footprints), as<const cu::TileBox>(boxes),
+            as<const int32_t>(depth_order), as<const int64_t>(offsets), width, height, n_isect,
+            as<const int64_t>(device_count), entries, as<void>(temp), temp_bytes,
+            as<int64_t>(tile_starts), s);
         cu::plan_blend(
             width, height, as<const int64_t>(tile_starts), min_chunk,
             cu::blend_plan_at(as<int32_t>(plan), gs3lam::tile_count(width, height), nullptr), s);
+        return sorted;  // which pair holds the sorted entries
       },
       nogil);
 

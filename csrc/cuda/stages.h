@@ -107,22 +107,28 @@ struct PresortReport {
 };
 PresortReport read_report();
 
+// The two buffer pairs of a call's entries, [n_isect] each: tile emission
+// writes keys[0] and ids[0], and the tile sort moves them between the pairs.
+struct EntryBuffers {
+  uint32_t* keys[2];
+  int32_t* ids[2];
+};
+
 // After it: every (tile, Gaussian) entry emitted in depth order, stably
-// sorted by tile into ids_sorted [n_isect] and keys_sorted [n_isect] (tile id
-// << kReachBits | the warps the entry reaches, warp_layout.cuh: the blend's
-// BlendInputs::entry_keys), and tile_starts [n_tiles + 1]. keys: [n_isect]
-// scratch. temp: scratch of tile_sort_temp_bytes() bytes.
+// sorted by tile into the pair bin_entries returns the index of: ids, and keys
+// (tile id << kReachBits | the warps the entry reaches, warp_layout.cuh: the
+// blend's BlendInputs::entry_keys); and tile_starts [n_tiles + 1]. temp:
+// scratch of tile_sort_temp_bytes() bytes.
 // device_count: null when n_isect is the intersection count; else n_isect is a
 // capacity and *device_count the count (ProjectionReport::intersections, on the
 // device): the entries past it are unused, those past the capacity dropped.
 // n: the depth ranks to emit the entries of, the visible count
 // (ProjectionReport::visible) or, where the host has not read it, all N.
 size_t tile_sort_temp_bytes(int64_t n_isect, int width, int height);
-void bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
-                 const int32_t* depth_order, const int64_t* offsets, int width, int height,
-                 int64_t n_isect, const int64_t* device_count, uint32_t* keys,
-                 uint32_t* keys_sorted, int32_t* ids, int32_t* ids_sorted, void* temp,
-                 size_t temp_bytes, int64_t* tile_starts, cudaStream_t stream);
+int bin_entries(int64_t n, const FootprintRecord* footprints, const TileBox* boxes,
+                const int32_t* depth_order, const int64_t* offsets, int width, int height,
+                int64_t n_isect, const int64_t* device_count, EntryBuffers entries, void* temp,
+                size_t temp_bytes, int64_t* tile_starts, cudaStream_t stream);
 
 // The forward blend's work (blend_plan.cuh) from tile_starts, into a plan
 // buffer of blend_plan_layout(n_tiles).words int32: the blocks and what each

@@ -48,12 +48,12 @@ def forward(
     n_isect, ranks = stages.read_count(dev, n, capacity)
     layout = stages.bins_layout(n_isect, w, h, w * h)
     entries = stages.allocate(layout, dev)
-    stages.launch_binning(dev, n, ranks, presort, o["records"], o["report"], n_isect, capacity,
-                          cam, entries, layout)  # fmt: skip
+    pair = stages.launch_binning(dev, n, ranks, presort, o["records"], o["report"], n_isect,
+                                 capacity, cam, entries, layout)  # fmt: skip
     e = stages.part_pointers(entries, layout)
     stages.launch_blend(
         cam, (o["records"],), colors, features, background,
-        (e["ids_sorted"], e["starts"], e["keys_sorted"], e["plan"]),
+        (e[f"ids{pair}"], e["starts"], e[f"keys{pair}"], e["plan"]),
         presort.data_ptr() + scratch_layout["blend"], 0 if capacity is None else o["report"],
         (color.data_ptr(), feats.data_ptr() if c else 0, depth.data_ptr(), e["transmittance"],
          e["n_contrib"], alpha.data_ptr()),
@@ -62,7 +62,7 @@ def forward(
     # While the GPU blends: the views the backward and the caller need.
     proj = stages.cuda_projection(outputs, opacities, None)
     report = None if capacity is None else proj.report
-    bins = stages.cuda_bins(entries, layout, n_isect, cam, report)
+    bins = stages.cuda_bins(entries, layout, pair, n_isect, cam, report)
     blended = stages.Blended(
         color=color, features=feats, depth=depth, alpha=alpha,
         transmittance=stages.part(entries, layout, "transmittance", torch.float32, h, w),

@@ -350,9 +350,10 @@ def _bin_gaussians_cuda(proj: Projection, cam: Camera, capacity: int | None) -> 
     n_isect, ranks = read_count(dev, n, capacity)
     layout = bins_layout(n_isect, cam.width, cam.height, 0)
     entries = allocate(layout, dev)
-    launch_binning(dev, n, ranks, proj.presort, _ptr(proj.records), report, n_isect, capacity,
-                   cam, entries, layout)  # fmt: skip
-    return cuda_bins(entries, layout, n_isect, cam, None if capacity is None else proj.report)
+    pair = launch_binning(dev, n, ranks, proj.presort, _ptr(proj.records), report, n_isect,
+                          capacity, cam, entries, layout)  # fmt: skip
+    report_kept = None if capacity is None else proj.report
+    return cuda_bins(entries, layout, pair, n_isect, cam, report_kept)
 
 
 def launch_presort(device: torch.device, n: int, presort: torch.Tensor, report: int,
@@ -398,23 +399,25 @@ def _tile_sort_temp_bytes(n_isect: int, width: int, height: int) -> int:
 
 
 def bins_layout(n_isect: int, width: int, height: int, pixels: int) -> dict[str, int]:
-    """A CUDA binning's buffer, kept for the backward: the entries' keys (uint32 bits: the
-    tile id and the warps the entry reaches) and keys_sorted, their ids and ids_sorted
-    (int32, n_isect each), the tile starts (int64), the blend plan (int32) and, for
+    """A CUDA binning's buffer, kept for the backward: two pairs of n_isect entry keys (uint32
+    bits: the tile id and the warps the entry reaches) and ids (int32), keys0 and ids0
+    emitted and the tile sort moving them between the pairs (launch_binning says which
+    pair it left them in), the tile starts (int64), the blend plan (int32) and, for
     rasterize(), the blend's transmittance (float32) and n_contrib (int32) of `pixels`
     pixels."""
     tiles, words = num_tiles(width, height), _blend_plan_layout(width, height)[0]
     e = 4 * n_isect
-    return _layout(keys=e, keys_sorted=e, ids=e, ids_sorted=e, starts=8 * (tiles + 1),
-                   plan=4 * words, transmittance=4 * pixels, n_contrib=4 * pixels)  # fmt: skip
+    return _layout(keys0=e, keys1=e, ids0=e, ids1=e, starts=8 * (tiles + 1), plan=4 * words,
+                   transmittance=4 * pixels, n_contrib=4 * pixels)  # fmt: skip
 
 
 def launch_binning(device: torch.device, n: int, ranks: int, presort: torch.Tensor,
                    records: int, report: int, n_isect: int, capacity: int | None, cam: Camera,
-                   entries: torch.Tensor, layout: dict[str, int]) -> None:  # fmt: skip
+                   entries: torch.Tensor, layout: dict[str, int]) -> int:  # fmt: skip
     """Queues tile emission (for the first `ranks` of the n Gaussians in depth order; see
     read_count), the tile sort, the tile ranges and the blend plan into `entries`
-    (bins_layout). records, report: pointers of the projection's."""
+    (bins_layout); returns which of its pairs (0 or 1) the sorted entries are in. records,
+    report: pointers of the projection's."""
     p = part_pointers(presort, presort_layout(n))
     temp, sort_bytes = p["temp"], _tile_sort_temp_bytes(n_isect, cam.width, cam.height)
     more_temp = None  # the tile sort's storage, where the depth sort's is short
@@ -423,18 +426,18 @@ def launch_binning(device: torch.device, n: int, ranks: int, presort: torch.Tens
         temp = more_temp.data_ptr()
     e = part_pointers(entries, layout)
     device_count = 0 if capacity is None else report + 8  # ProjectionReport::intersections
-    native().bin_gaussians_cuda(
+    return native().bin_gaussians_cuda(
         device.index, cuda_stream(device), ranks, records, p["boxes"], p["depth_order"],
-        p["offsets"], cam.width, cam.height, n_isect, device_count, e["keys"],
-        e["keys_sorted"], e["ids"], e["ids_sorted"], temp, sort_bytes, e["starts"], e["plan"],
-        SPLIT_MIN_CHUNK,
+        p["offsets"], cam.width, cam.height, n_isect, device_count, e["keys0"], e["keys1"],
+        e["ids0"], e["ids1"], temp, sort_bytes, e["starts"], e["plan"], SPLIT_MIN_CHUNK,
     )  # fmt: skip
 
 
-def cuda_bins(entries: torch.Tensor, layout: dict[str, int], n_isect: int, cam: Camera,
-              report: torch.Tensor | None) -> TileBins:  # fmt: skip
-    """The TileBins of a CUDA binning into `entries` (views of it). report: the
-    projection's, for a call given a capacity (None: n_isect is the count)."""
+def cuda_bins(entries: torch.Tensor, layout: dict[str, int], sorted_pair: int, n_isect: int,
+              cam: Camera, report: torch.Tensor | None) -> TileBins:  # fmt: skip
+    """The TileBins of a CUDA binning into `entries` (views of it; sorted_pair: what
+    launch_binning returned). report: the projection's, for a call given a capacity (None:
+    n_isect is the count)."""
     tiles = num_tiles(cam.width, cam.height)
     words, order_at = _blend_plan_layout(cam.width, cam.height)
     plan = part(entries, layout, "plan", torch.int32, words)
@@ -442,13 +445,13 @@ def cuda_bins(entries: torch.Tensor, layout: dict[str, int], n_isect: int, cam: 
     if report is not None:
         intersections, status = report[1], report.view(torch.int32)[0]  # the low word
     return TileBins(
-        sorted_ids=part(entries, layout, "ids_sorted", torch.int32, n_isect),
+        sorted_ids=part(entries, layout, f"ids{sorted_pair}", torch.int32, n_isect),
         tile_starts=part(entries, layout, "starts", torch.int64, tiles + 1),
         intersections=intersections,
         status=status,
         tile_order=plan[order_at : order_at + tiles],
         blend_plan=plan,
-        entry_keys=part(entries, layout, "keys_sorted", torch.int32, n_isect),
+        entry_keys=part(entries, layout, f"keys{sorted_pair}", torch.int32, n_isect),
     )
 
 
