@@ -154,6 +154,17 @@ struct BlendInputGradients {
   bool geometry_only;
 };
 
+// Stores Gaussian i's projected mean, conic and depth.
+GS3LAM_HD void store_mean_conic_depth(const ProjectedGaussian& p, const ProjectOutputs& out,
+                                      int64_t i) {
+  out.means2d[2 * i] = p.mean2d.x;
+  out.means2d[2 * i + 1] = p.mean2d.y;
+  out.conics[3 * i] = p.conic.a;
+  out.conics[3 * i + 1] = p.conic.b;
+  out.conics[3 * i + 2] = p.conic.c;
+  out.depths[i] = p.depth;
+}
+
 // Projects Gaussian i and stores its outputs but the tile count; kIsotropic
 // must equal g.isotropic (a constant, so the CPU loop has no branch).
 template <bool kIsotropic>
@@ -162,12 +173,7 @@ GS3LAM_HD void project_store(const GaussianInputs& g, const Camera& cam, const P
   const int scale_dim = kIsotropic ? 1 : 3;
   const ProjectedGaussian p =
       project_gaussian(cam, g.means + 3 * i, g.quats + 4 * i, g.scales + scale_dim * i, kIsotropic);
-  out.means2d[2 * i] = p.mean2d.x;
-  out.means2d[2 * i + 1] = p.mean2d.y;
-  out.conics[3 * i] = p.conic.a;
-  out.conics[3 * i + 1] = p.conic.b;
-  out.conics[3 * i + 2] = p.conic.c;
-  out.depths[i] = p.depth;
+  store_mean_conic_depth(p, out, i);
   out.radii[i] = p.radius;
 }
 

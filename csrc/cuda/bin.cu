@@ -120,10 +120,11 @@ __global__ void __launch_bounds__(kThreads)
         ++at;
       });
     }
-    // The projection counted these tiles with the same (unfused) arithmetic, so
-    // the walk fills [offsets[j - 1], offsets[j]) exactly. Should the two ever
-    // disagree, a tile would be lost or listed empty, but no slot is written
-    // twice or left with the garbage that sends the tile ranges astray.
+    // The projection counted these tiles (the set's bits, or a walk with the
+    // same unfused arithmetic), so they fill [offsets[j - 1], offsets[j])
+    // exactly. Should the two ever disagree, a tile would be lost or listed
+    // empty, but no slot is written twice or left with the garbage that sends
+    // the tile ranges astray.
     for (const uint32_t unused = unused_key(tile_count(width, height)); at < end; ++at)
       put(at, unused, 0);
   }

@@ -65,14 +65,8 @@ __global__ void __launch_bounds__(kThreads)
     const Footprint f = footprint(cam, p.mean2d, p.conic, opacity, p.radius);
     TileSet set;
     touched = static_cast<unsigned long long>(footprint_tile_set(cam, f, set));
-    if (out.means2d != nullptr) {  // stages.project(); rasterize() reads the records
-      out.means2d[2 * i] = p.mean2d.x;
-      out.means2d[2 * i + 1] = p.mean2d.y;
-      out.conics[3 * i] = p.conic.a;
-      out.conics[3 * i + 1] = p.conic.b;
-      out.conics[3 * i + 2] = p.conic.c;
-      out.depths[i] = p.depth;
-    }
+    // stages.project() keeps these; rasterize() reads the records instead.
+    if (out.means2d != nullptr) store_mean_conic_depth(p, out, i);
     out.radii[i] = p.radius;
     out.tiles_touched[i] = static_cast<int64_t>(touched);
     binning.keys[i] = touched > 0 ? depth_key_bits(p.depth) : kCulledDepthKey;
