@@ -160,18 +160,25 @@ static_assert(sizeof(TileSet) == 16, "TileSet must be 16 bytes");
 
 constexpr int kTileSetBits = 64;
 
+// The tile count, and in `mask` those tiles as TileSet::mask has them when the
+// rect has at most 64 (else 0).
+GS3LAM_HD int64_t footprint_tile_mask(const Camera& cam, const Footprint& f, uint64_t& mask) {
+  const int w = f.rect.x1 - f.rect.x0 + 1, h = f.rect.y1 - f.rect.y0 + 1;
+  mask = 0u;
+  if (w <= 0 || h <= 0 || w * h > kTileSetBits) return footprint_tile_count(cam, f);
+  for_each_tile_xy(
+      f, [&](int tx, int ty) { mask |= uint64_t{1} << ((ty - f.rect.y0) * w + (tx - f.rect.x0)); });
+  int count = 0;  // of the mask's bits (the walk visits each tile once)
+  for (uint64_t bits = mask; bits != 0u; bits &= bits - 1u) ++count;
+  return count;
+}
+
 // The tile count, and the set of those tiles when it fits.
 GS3LAM_HD int64_t footprint_tile_set(const Camera& cam, const Footprint& f, TileSet& set) {
+  const int64_t count = footprint_tile_mask(cam, f, set.mask);
   const int w = f.rect.x1 - f.rect.x0 + 1, h = f.rect.y1 - f.rect.y0 + 1;
-  const int tiles_x = cam.tiles_x();
-  set = {0u, f.rect.y0 * tiles_x + f.rect.x0, 0};
-  if (w <= 0 || h <= 0 || w * h > kTileSetBits) return footprint_tile_count(cam, f);
-  set.width = w;
-  int64_t count = 0;
-  for_each_tile_xy(f, [&](int tx, int ty) {
-    set.mask |= uint64_t{1} << ((ty - f.rect.y0) * w + (tx - f.rect.x0));
-    ++count;
-  });
+  set.first_tile = f.rect.y0 * cam.tiles_x() + f.rect.x0;
+  set.width = w > 0 && h > 0 && w * h <= kTileSetBits ? w : 0;
   return count;
 }
 

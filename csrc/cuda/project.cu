@@ -63,8 +63,8 @@ __global__ void __launch_bounds__(kThreads)
     const ProjectedGaussian p = project_at(g, cam, i);
     const float opacity = g.opacities[i];
     const Footprint f = footprint(cam, p.mean2d, p.conic, opacity, p.radius);
-    TileSet set;
-    touched = static_cast<unsigned long long>(footprint_tile_set(cam, f, set));
+    uint64_t tiles = 0u;
+    touched = static_cast<unsigned long long>(footprint_tile_mask(cam, f, tiles));
     // stages.project() keeps these; rasterize() reads the records instead.
     if (out.means2d != nullptr) store_mean_conic_depth(p, out, i);
     out.radii[i] = p.radius;
@@ -75,8 +75,7 @@ __global__ void __launch_bounds__(kThreads)
       binning.footprints[i] = {make_float4(p.mean2d.x, p.mean2d.y, p.conic.a, p.conic.b),
                                make_float4(p.conic.c, opacity, __int_as_float(p.radius), p.depth)};
       const auto pixel = [](float v) { return static_cast<uint16_t>(v); };
-      binning.boxes[i] = {set.width > 0 ? set.mask : 0u, pixel(f.px0), pixel(f.px1), pixel(f.py0),
-                          pixel(f.py1)};
+      binning.boxes[i] = {tiles, pixel(f.px0), pixel(f.px1), pixel(f.py0), pixel(f.py1)};
     }
   }
   // The visible Gaussians and the intersections: one atomic each per block.
