@@ -66,6 +66,8 @@ struct GaussianInputs {
 };
 
 struct ProjectOutputs {
+  // The CUDA projection may be given none of these three (all null: rasterize()'s
+  // blends read its records instead); the CPU one always writes them.
   float* means2d;                // [N, 2] pixels
   float* conics;                 // [N, 3] inverse 2D covariance (a, b, c)
   float* depths;                 // [N] camera z
@@ -96,7 +98,7 @@ struct TileBins {
 
 // What the blending stages read per Gaussian.
 struct BlendInputs {
-  // CPU only (null on CUDA, whose blends read the records).
+  // The next five are the CPU's (null on CUDA, whose blends read the records).
   const float* means2d;     // [N, 2]
   const float* conics;      // [N, 3]
   const float* depths;      // [N]

@@ -56,7 +56,7 @@ __device__ __forceinline__ int set_row(int bit, float inv_width) {
 
 // The Gaussian at depth rank j < n writes its entries at [offsets[j - 1],
 // offsets[j]), so the entries are in depth order before the tile sort; none at
-// or past capacity (a call whose count exceeds it fails, see report_kernel).
+// or past capacity (a call whose count exceeds it fails, see overflow_kernel).
 // n: the ranks that may touch a tile (culled Gaussians rank last). The tiles
 // come from the projection's tile set, or for a box of more than 64 tiles from
 // walking the footprint again.

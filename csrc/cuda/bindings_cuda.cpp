@@ -5,6 +5,7 @@
 #include <pybind11/pybind11.h>
 
 #include <cstdint>
+#include <stdexcept>
 #include <string>
 #include <tuple>
 #include <utility>
@@ -84,6 +85,8 @@ void bind_cuda(py::module_& m) {
          Ptr K, int width, int height, float near_plane, float far_plane, Ptr means2d, Ptr conics,
          Ptr depths, Ptr radii, Ptr tiles_touched, Ptr sort_keys, Ptr sort_ids, Ptr footprints,
          Ptr boxes, Ptr report) {
+        if ((means2d == 0) != (conics == 0) || (means2d == 0) != (depths == 0))
+          throw std::invalid_argument("project_forward_cuda: means2d, conics, depths: all or none");
         DeviceGuard guard(device);
         const gs3lam::GaussianInputs g{
             n,         as<const float>(means),    as<const float>(quats), as<const float>(scales),

@@ -44,10 +44,10 @@ struct ProjectionReport {
 };
 static_assert(sizeof(ProjectionReport) == 16, "two int64 on the Python side");
 
-// What tile emission (core/bin.h footprint) and the blends read of a Gaussian
-// that touches a tile, in one 32-byte sector: emission takes the Gaussians in
-// depth order and the blends in tile order, where separate arrays would cost
-// a scattered sector each. BlendInputs::records.
+// What the blends read of a Gaussian that touches a tile, in one 32-byte
+// sector (they take the Gaussians in tile order, where separate arrays would
+// cost a scattered sector each; BlendInputs::records), and tile emission when
+// it walks a footprint again (core/bin.h footprint; TileBox).
 struct alignas(16) FootprintRecord {
   float4 mean_conic;     // mean2d x, y, conic a, b
   float4 conic_opacity;  // conic c, opacity, radius (int bits), depth
@@ -68,7 +68,7 @@ struct alignas(16) TileBox {
 // Gaussians): the depth sort's keys [N], the depth's bits (kCulledDepthKey,
 // after every depth, for a Gaussian that touches no tile), and ids [N] = 0,
 // 1, ..., N - 1; and, for the Gaussians that touch a tile only, footprints
-// [N], which both blends read, and boxes [N], which tile emission reads.
+// [N] (FootprintRecord) and boxes [N] (TileBox).
 struct BinningInputs {
   uint32_t* keys;
   int32_t* ids;

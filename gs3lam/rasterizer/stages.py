@@ -39,14 +39,15 @@ class Projection:
     tiles_touched: torch.Tensor | None = None  # [N] int64, tiles the footprint touches (bin.h)
     # CUDA only: [2] int64, the projection's report (csrc/cuda/stages.h
     # ProjectionReport): the INPUT_STATUS_ERRORS bits in the low word of [0], the
-    # intersection count in [1]; read by binning in one transfer (or left on the device).
+    # visible Gaussians in its high word, the intersection count in [1]; read by binning
+    # in one transfer (or left on the device).
     report: torch.Tensor | None = None
-    # CUDA only: uint8, means2d, conics, depths and tiles_touched and the binning's
-    # scratch (presort_layout).
+    # CUDA only: uint8, means2d, conics, depths and tiles_touched, the tile boxes and
+    # the binning's scratch (presort_layout).
     presort: torch.Tensor | None = None
-    # CUDA only: [N, 8] float32, what tile emission and the blends read of a Gaussian
-    # that touches a tile, in one 32-byte record (csrc/cuda/stages.h FootprintRecord);
-    # the rows of the others are not written.
+    # CUDA only: [N, 8] float32, what the blends (and tile emission, for a footprint of
+    # over 64 tiles) read of a Gaussian that touches a tile, in one 32-byte record
+    # (csrc/cuda/stages.h FootprintRecord); the rows of the others are not written.
     records: torch.Tensor | None = None
     # CPU only: [N, 2] int64, each Gaussian's touched tiles (core/bin.h TileSet), so
     # binning need not walk the footprints again.
