@@ -160,12 +160,19 @@ static_assert(sizeof(TileSet) == 16, "TileSet must be 16 bytes");
 
 constexpr int kTileSetBits = 64;
 
-// The tile count, and in `mask` those tiles as TileSet::mask has them when the
-// rect has at most 64 (else 0).
-GS3LAM_HD int64_t footprint_tile_mask(const Camera& cam, const Footprint& f, uint64_t& mask) {
+// The width of the footprint's tile rect when a TileSet holds it (at most 64
+// tiles), else 0.
+GS3LAM_HD int tile_set_width(const Footprint& f) {
   const int w = f.rect.x1 - f.rect.x0 + 1, h = f.rect.y1 - f.rect.y0 + 1;
+  return w > 0 && h > 0 && w * h <= kTileSetBits ? w : 0;
+}
+
+// The tile count, and in `mask` those tiles as TileSet::mask has them when the
+// rect fits one (else 0).
+GS3LAM_HD int64_t footprint_tile_mask(const Camera& cam, const Footprint& f, uint64_t& mask) {
+  const int w = tile_set_width(f);
   mask = 0u;
-  if (w <= 0 || h <= 0 || w * h > kTileSetBits) return footprint_tile_count(cam, f);
+  if (w == 0) return footprint_tile_count(cam, f);
   for_each_tile_xy(
       f, [&](int tx, int ty) { mask |= uint64_t{1} << ((ty - f.rect.y0) * w + (tx - f.rect.x0)); });
   int count = 0;  // of the mask's bits (the walk visits each tile once)
@@ -175,11 +182,9 @@ GS3LAM_HD int64_t footprint_tile_mask(const Camera& cam, const Footprint& f, uin
 
 // The tile count, and the set of those tiles when it fits.
 GS3LAM_HD int64_t footprint_tile_set(const Camera& cam, const Footprint& f, TileSet& set) {
-  const int64_t count = footprint_tile_mask(cam, f, set.mask);
-  const int w = f.rect.x1 - f.rect.x0 + 1, h = f.rect.y1 - f.rect.y0 + 1;
   set.first_tile = f.rect.y0 * cam.tiles_x() + f.rect.x0;
-  set.width = w > 0 && h > 0 && w * h <= kTileSetBits ? w : 0;
-  return count;
+  set.width = tile_set_width(f);
+  return footprint_tile_mask(cam, f, set.mask);
 }
 
 // Positive floats order like their bit patterns; depths are >= near > 0.
