@@ -1,0 +1,103 @@
+#!/usr/bin/env bash
+# A/B of two builds on a CUDA machine, in one command: builds the baseline (A) and this
+# checkout (B) side by side, times `gs3lam-bench raster` on each in interleaved rounds (so that
+# both see the same host and clocks), runs the tests marked `cuda` on B (and on A with
+# TEST_A=1) and the per-kernel times of both (profile_stages.py --kernels).
+#
+#   git archive REV | (mkdir -p .device/base && tar -x -C .device/base)   # here: the baseline
+#   bash benchmarks/cuda_ab.sh .device/base                             # there
+#
+# Settings (environment): ROUNDS (3), RES (1200x680), N (the bench's default counts),
+# PROFILE_N (3000000; empty: no profile), TEST_A (0), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK
+# (/tmp/gs3lam-ab: the builds and their test folders).
+# Results go to $OUT (the device machine's return folder) or bench_results/ab: five files at
+# most (summary.txt; build, bench, tests and profile logs), each step appending as it ends,
+# so a run cut off by its time limit still returns what it did.
+set -uo pipefail
+[ $# -eq 1 ] && [ -f "$1/pyproject.toml" ] || {
+  echo "usage: $0 BASELINE_SOURCE_DIR (a gs3lam source tree, e.g. from git archive)" >&2
+  exit 2
+}
+REPO=$(cd "$(dirname "$0")/.." && pwd)
+BASE=$(cd "$1" && pwd)
+RESULTS=${OUT:-$REPO/bench_results/ab}
+WORK=${AB_WORK:-/tmp/gs3lam-ab}  # the builds and their test folders
+mkdir -p "$RESULTS"
+SUMMARY=$RESULTS/summary.txt
+export PYTHONUNBUFFERED=1 MAX_JOBS=${MAX_JOBS:-8}
+note() { echo "$(date +%T) $*" | tee -a "$SUMMARY"; }
+src_of() { if [ "$1" = A ]; then echo "$BASE"; else echo "$REPO"; fi; }
+
+# Each build goes to its own site folder, its tests to a copy of its source tree without the
+# package; the commands run from there, so that the installed build, not a source, is imported.
+build() {
+  local v=$1 src
+  src=$(src_of "$v")
+  GS3LAM_ENABLE_CUDA=ON GS3LAM_CUDA_ARCHITECTURES="${GS3LAM_CUDA_ARCHITECTURES:-90}" \
+    python -m pip install -q --no-build-isolation --no-deps --upgrade --target "$WORK/site$v" \
+    "$src" >"$WORK/build$v.log" 2>&1
+  local rc=$?
+  # The source tree but its package (which would shadow the build), hidden folders (.git,
+  # venvs) and outputs: the tests read benchmarks/, configs/, docs/ and more by their paths.
+  rm -rf "$WORK/t$v" && mkdir -p "$WORK/t$v" &&
+    tar -C "$src" --exclude='./.*' --exclude=./gs3lam --exclude=./build --exclude=./dist \
+      --exclude=./_skbuild --exclude=./site --exclude=./bench_results --exclude=./outputs \
+      -cf - . | tar -C "$WORK/t$v" -xf -
+  return $rc
+}
+in_site() { # VARIANT COMMAND...: the command from the variant's test folder, on its build
+  local v=$1
+  shift
+  (cd "$WORK/t$v" && PYTHONPATH="$WORK/site$v" "$@")
+}
+
+mkdir -p "$WORK"
+nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee -a "$SUMMARY"
+note "building A ($BASE) and B ($REPO)"
+build A & pid_a=$!
+build B & pid_b=$!
+wait $pid_a; rc_a=$?
+wait $pid_b; rc_b=$?
+cat "$WORK/buildA.log" "$WORK/buildB.log" >"$RESULTS/build.log"
+note "built: A rc=$rc_a, B rc=$rc_b"
+[ $rc_a -eq 0 ] && [ $rc_b -eq 0 ] || exit 1
+# What runs must be what was built: an editable install of gs3lam in this Python would shadow
+# PYTHONPATH (its import hook comes first).
+for v in A B; do
+  in_site $v python -c "import gs3lam, sys; from gs3lam import _C
+if not gs3lam.__file__.startswith('$WORK/site$v/'):
+    sys.exit(f'gs3lam imports from {gs3lam.__file__}, not the build in $WORK/site$v: '
+             'uninstall the editable gs3lam of this Python or use another one')
+if 'cuda' not in _C.backends(): sys.exit('the $v build has no CUDA backend')" 2>&1 | tee -a "$SUMMARY"
+  [ "${PIPESTATUS[0]}" -eq 0 ] || exit 1
+done
+
+read -r -a n_args <<<"${N:+--n $N}"
+for round in $(seq "${ROUNDS:-3}"); do
+  for v in A B; do
+    echo "== $v round $round" >>"$RESULTS/bench.log"
+    in_site $v timeout 180 python -m gs3lam.cli.bench raster --device cuda --res "${RES:-1200x680}" \
+      "${n_args[@]}" --peers --no-chart --json "$WORK/raster$v$round.json" >>"$RESULTS/bench.log" 2>&1
+    note "bench $v round $round: exit $?"
+    tail -n 8 "$RESULTS/bench.log" | grep -E "^gs3lam +[0-9,]+ +[0-9]+x[0-9]+" | sed "s/^/$v$round /" >>"$SUMMARY"
+  done
+done
+
+tests=(B)
+[ "${TEST_A:-0}" = 1 ] && tests+=(A)
+for v in "${tests[@]}"; do
+  echo "== pytest -m cuda on $v" >>"$RESULTS/tests.log"
+  in_site $v timeout 420 python -m pytest -m cuda -q -p no:cacheprovider -rfE tests >>"$RESULTS/tests.log" 2>&1
+  note "tests $v: exit $?"
+  tail -n 3 "$RESULTS/tests.log" >>"$SUMMARY"
+done
+
+if [ -n "${PROFILE_N-3000000}" ]; then
+  for v in A B; do
+    echo "== profile_stages on $v" >>"$RESULTS/profile.log"
+    in_site $v timeout 120 python "$(src_of $v)/benchmarks/profile_stages.py" --n "${PROFILE_N:-3000000}" \
+      --res "${RES:-1200x680}" --kernels --json "$WORK/profile$v.json" >>"$RESULTS/profile.log" 2>&1
+    note "profile $v: exit $?"
+  done
+fi
+note done

@@ -1,0 +1,78 @@
+"""benchmarks/cuda_ab.sh: its order of work and what it writes, with `python` and
+`nvidia-smi` replaced by scripts that log their calls (no build, no GPU)."""
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SCRIPT = REPO / "benchmarks" / "cuda_ab.sh"
+
+# Logs each call with the build it sees; the bench prints a table row naming that build.
+FAKE_PYTHON = """#!/usr/bin/env bash
+echo "$(basename "$PYTHONPATH") $*" >> "$CALLS"
+case "$*" in
+  *"import gs3lam"*) [ -z "$SHADOWED" ] || { echo "gs3lam imports from elsewhere" >&2; exit 1; };;
+  *gs3lam.cli.bench*) echo "gs3lam           1,000   1200x680      0.5 $(basename "$PYTHONPATH")";;
+  *pytest*) echo "3 passed";;
+esac
+"""
+
+pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+
+
+def fake_path(tmp_path: Path) -> dict:
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name, text in (("python", FAKE_PYTHON), ("nvidia-smi", "#!/bin/sh\necho fake GPU\n")):
+        (bin_dir / name).write_text(text)
+        (bin_dir / name).chmod(0o755)
+    env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", CALLS=str(tmp_path / "calls"))
+    env.update(OUT=str(tmp_path / "out"), AB_WORK=str(tmp_path / "work"), ROUNDS="2", N="1000")
+    return env
+
+
+def test_usage_error_names_the_argument(tmp_path):
+    r = subprocess.run(["bash", str(SCRIPT), str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "BASELINE_SOURCE_DIR" in r.stderr
+
+
+@pytest.mark.parametrize("test_a, tested", [("0", ["siteB"]), ("1", ["siteB", "siteA"])])
+def test_builds_both_then_interleaves_rounds_and_tests(tmp_path, test_a, tested):
+    base = tmp_path / "base"
+    (base / "tests").mkdir(parents=True)
+    (base / "configs").mkdir()
+    (base / "pyproject.toml").write_text("")
+    env = dict(fake_path(tmp_path), TEST_A=test_a)
+    r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    calls = (tmp_path / "calls").read_text().splitlines()
+    builds = [c for c in calls if " -m pip install " in c]
+    assert sorted(c.split()[-1] for c in builds) == sorted([str(base), str(REPO)])
+    benches = [c.split()[0] for c in calls if "gs3lam.cli.bench" in c]
+    assert benches == ["siteA", "siteB", "siteA", "siteB"]
+    assert all("--n 1000" in c for c in calls if "gs3lam.cli.bench" in c)
+    assert [c.split()[0] for c in calls if " -m pytest " in c] == tested
+    assert [c.split()[0] for c in calls if "profile_stages.py" in c] == ["siteA", "siteB"]
+    out = tmp_path / "out"
+    # The device returns at most 8 files: the script keeps to five.
+    assert sorted(p.name for p in out.iterdir()) == [
+        "bench.log", "build.log", "profile.log", "summary.txt", "tests.log",
+    ]  # fmt: skip
+    summary = (out / "summary.txt").read_text()
+    assert "A1 gs3lam" in summary and "B2 gs3lam" in summary and "3 passed" in summary
+
+
+def test_stops_when_a_build_is_not_what_imports(tmp_path):
+    base = tmp_path / "base"
+    base.mkdir()
+    (base / "pyproject.toml").write_text("")
+    env = dict(fake_path(tmp_path), SHADOWED="1")
+    r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
+    assert r.returncode == 1
+    assert "gs3lam imports from elsewhere" in (tmp_path / "out" / "summary.txt").read_text()
+    assert "gs3lam.cli.bench" not in (tmp_path / "calls").read_text()
