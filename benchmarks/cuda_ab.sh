@@ -22,7 +22,8 @@ REPO=$(cd "$(dirname "$0")/.." && pwd)
 BASE=$(cd "$1" && pwd)
 RESULTS=${OUT:-$REPO/bench_results/ab}
 WORK=${AB_WORK:-/tmp/gs3lam-ab}  # the builds and their test folders
-mkdir -p "$RESULTS"
+mkdir -p "$RESULTS" "$WORK"
+RESULTS=$(cd "$RESULTS" && pwd) WORK=$(cd "$WORK" && pwd)  # absolute: commands run elsewhere
 SUMMARY=$RESULTS/summary.txt
 export PYTHONUNBUFFERED=1 MAX_JOBS=${MAX_JOBS:-8}
 note() { echo "$(date +%T) $*" | tee -a "$SUMMARY"; }
@@ -51,7 +52,6 @@ in_site() { # VARIANT COMMAND...: the command from the variant's test folder, on
   (cd "$WORK/t$v" && PYTHONPATH="$WORK/site$v" "$@")
 }
 
-mkdir -p "$WORK"
 nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee -a "$SUMMARY"
 note "building A ($BASE) and B ($REPO)"
 build A & pid_a=$!
