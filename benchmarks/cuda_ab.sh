@@ -79,7 +79,7 @@ for round in $(seq "${ROUNDS:-3}"); do
     in_site $v timeout 180 python -m gs3lam.cli.bench raster --device cuda --res "${RES:-1200x680}" \
       "${n_args[@]}" --peers --no-chart --json "$WORK/raster$v$round.json" >>"$RESULTS/bench.log" 2>&1
     note "bench $v round $round: exit $?"
-    tail -n 8 "$RESULTS/bench.log" | grep -E "^gs3lam +[0-9,]+ +[0-9]+x[0-9]+" | sed "s/^/$v$round /" >>"$SUMMARY"
+    sed -n "/^== $v round $round\$/,\$p" "$RESULTS/bench.log" | grep -E "^gs3lam +[0-9,]+ +[0-9]+x[0-9]+" | sed "s/^/$v$round /" >>"$SUMMARY"
   done
 done
 

@@ -64,7 +64,9 @@ def test_builds_both_then_interleaves_rounds_and_tests(tmp_path, test_a, tested)
         "bench.log", "build.log", "profile.log", "summary.txt", "tests.log",
     ]  # fmt: skip
     summary = (out / "summary.txt").read_text()
-    assert "A1 gs3lam" in summary and "B2 gs3lam" in summary and "3 passed" in summary
+    rows = [line.split()[0] for line in summary.splitlines() if "1200x680" in line]
+    assert rows == ["A1", "B1", "A2", "B2"]  # each round's table row, once
+    assert "3 passed" in summary
 
 
 def test_stops_when_a_build_is_not_what_imports(tmp_path):
