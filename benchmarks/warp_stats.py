@@ -3,8 +3,10 @@ tile, its 8 warps of 32 pixels walking the tile's list in lockstep; for each war
 counts the warp's pixels that take the entry (alpha >= 1/255, before the pixel stops). A warp
 step without one costs the alpha test alone; one with a contributor costs the whole
 contribution in the forward, and a reduce-scatter of the gradient in the backward. Two ways of
-laying a warp on the tile are compared: two rows of 16 pixels, or an 8 x 4 block. Runs the
-native stages on any device (the CPU's tile lists are the CUDA ones); no timing.
+laying a warp on the tile are compared: two rows of 16 pixels, or an 8 x 4 block. A second
+table models the forward blend's barriers: its warps wait for the block's slowest after each
+batch of staged entries, so a block walks as long as the sum of its slowest warps' batches.
+Runs the native stages on any device (the CPU's tile lists are the CUDA ones); no timing.
 
     python benchmarks/warp_stats.py --n 300000 1000000 --res 1200x680
 """
@@ -32,25 +34,22 @@ def layouts() -> dict[str, torch.Tensor]:
     return {"rows 16x2": t, "blocks 8x4": blocks_y * TILE + blocks_x}
 
 
-def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
-    """Per layout, a histogram over warp steps (tile entries x warps) of how many of the
-    warp's lanes take the entry: [33] int64, index = lanes. Alpha as the blend computes it,
-    with torch's exp (the kernels' exponential differs in the last bits, so a pixel at the
-    1/255 threshold may count differently)."""
+def tile_takes(proj, bins, n_contrib, width, height):
+    """Per tile with entries, (tile, takes): takes [entries, 256] bool, whether each of the
+    tile's pixels (row-major) takes each entry (alpha >= 1/255 within the 3-sigma cut,
+    before the pixel's n_contrib). Alpha as the blend computes it, with torch's exp (the
+    kernels' exponential differs in the last bits, so a pixel at the 1/255 threshold may
+    count differently)."""
     ids, starts = bins.sorted_ids.long().cpu(), bins.tile_starts.cpu()
     mean, conic = proj.means2d.cpu(), proj.conics.cpu()
     opacity, last = proj.opacities.reshape(-1).cpu(), n_contrib.cpu()
     tiles_x = math.ceil(width / TILE)
-    threads = layouts()
-    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in threads}
     pixel = torch.arange(TILE * TILE)
     for tile in range(starts.numel() - 1):
         a, b = int(starts[tile]), int(starts[tile + 1])
         if a == b:
             continue
         g = ids[a:b]
-        # Which of the tile's pixels (row-major) take which entry; each layout then groups
-        # the same pixels into its own warps.
         px = (tile % tiles_x) * TILE + pixel % TILE
         py = (tile // tiles_x) * TILE + pixel // TILE
         inside = (px < width) & (py < height)
@@ -60,12 +59,42 @@ def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.
                  - conic[g, 1, None] * dx * dy)  # fmt: skip
         alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=ALPHA_MAX)
         stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
-        takes = ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
-                 & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
+        yield tile, ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
+                     & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
+
+
+def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
+    """Per layout, a histogram over warp steps (tile entries x warps) of how many of the
+    warp's lanes take the entry: [33] int64, index = lanes."""
+    threads = layouts()
+    hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in threads}
+    for _, takes in tile_takes(proj, bins, n_contrib, width, height):
+        # Each layout groups the same pixels into its own warps.
         for name, of_thread in threads.items():
-            lanes = takes[:, of_thread].reshape(b - a, -1, WARP).sum(-1).reshape(-1)
+            lanes = takes[:, of_thread].reshape(len(takes), -1, WARP).sum(-1).reshape(-1)
             hist[name] += torch.bincount(lanes, minlength=WARP + 1)
     return hist
+
+
+def batch_barriers(proj, bins, n_contrib, width, height, batch: int = 256) -> dict[str, float]:
+    """The forward blend's 8 warps (8 x 4 blocks) walk a batch of `batch` staged entries,
+    then wait at a barrier for the block's slowest. With a warp's steps counted as the
+    entries with a contributor among its lanes, summed over the tiles: the average warp's
+    steps, the slowest warp's per tile (a walk with no barrier) and per batch (what the
+    barriers make each block wait for). Their ratios say how much longer a block walks than
+    its average warp."""
+    of_thread = layouts()["blocks 8x4"]
+    mean = tile = per_batch = 0.0
+    for _, takes in tile_takes(proj, bins, n_contrib, width, height):
+        steps = takes[:, of_thread].reshape(len(takes), -1, WARP).any(-1).float()  # [E, warps]
+        batches = -(-len(takes) // batch)
+        padded = torch.zeros(batches * batch, steps.shape[1])
+        padded[: len(takes)] = steps
+        mean += float(steps.sum()) / steps.shape[1]
+        tile += float(steps.sum(0).max())
+        per_batch += float(padded.reshape(batches, batch, -1).sum(1).max(1).values.sum())
+    return {"batch": batch, "mean_warp_steps": mean, "tile_slowest_warp_steps": tile,
+            "batch_slowest_warp_steps": per_batch}  # fmt: skip
 
 
 def tile_walk(n: int, width: int, height: int, device: torch.device):
@@ -108,22 +137,41 @@ def main() -> None:
     p.add_argument("--n", type=int, nargs="+", default=[300_000, 1_000_000])
     p.add_argument("--res", default="1200x680")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--batches",
+        type=int,
+        nargs="+",
+        default=[256],
+        help="staged entries per barrier to model (the forward blend: 256)",
+    )
     p.add_argument("--json", default="bench_results/warp_stats.json")
     a = p.parse_args()
     w, h = (int(v) for v in a.res.split("x"))
     rows = []
     print(f"{'N':>9} {'layout':>11} {'warp steps':>11} {'with any':>9} {'lanes':>6} "
           f"{'<=2':>6} {'<=8':>6} {'full':>6}")  # fmt: skip
-    for n in a.n:
-        proj, bins, n_contrib = tile_walk(n, w, h, torch.device(a.device))
+    walks = {n: tile_walk(n, w, h, torch.device(a.device)) for n in a.n}
+    for n, (proj, bins, n_contrib) in walks.items():
         for name, hist in contributing_lanes(proj, bins, n_contrib, w, h).items():
             r = {"n": n, "width": w, "height": h, "layout": name, **summary(hist)}
             rows.append(r)
             print(f"{n:>9} {name:>11} {r['warp_steps']:>11} {r['with_contributor_share']:>9.1%} "
                   f"{r['mean_lanes']:>6.1f} {r['at_most_2_lanes_share']:>6.1%} "
                   f"{r['at_most_8_lanes_share']:>6.1%} {r['full_warp_share']:>6.1%}")  # fmt: skip
+    # The blocks' walks against their average warp's (8 x 4 blocks).
+    barriers = []
+    print(f"\n{'N':>9} {'batch':>6} {'mean warp steps':>16} {'slowest/tile':>13} "
+          f"{'slowest/batch':>14}")  # fmt: skip
+    for n, walk in walks.items():
+        for batch in a.batches:
+            r = {"n": n, "width": w, "height": h, **batch_barriers(*walk, w, h, batch=batch)}
+            barriers.append(r)
+            m = r["mean_warp_steps"]
+            print(f"{n:>9} {batch:>6} {m:>16.0f} {r['tile_slowest_warp_steps'] / m:>12.2f}x "
+                  f"{r['batch_slowest_warp_steps'] / m:>13.2f}x")  # fmt: skip
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps({"benchmark": "warp_stats", "results": rows}, indent=2))
+    Path(a.json).write_text(json.dumps(
+        {"benchmark": "warp_stats", "results": rows, "barriers": barriers}, indent=2))  # fmt: skip
     print(f"wrote {a.json}")
 
 

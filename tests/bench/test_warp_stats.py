@@ -73,3 +73,23 @@ def test_the_script_prints_and_writes_both_layouts(tmp_path):
     assert [r["layout"] for r in rows] == ["rows 16x2", "blocks 8x4"]
     assert rows[0]["contributions"] == rows[1]["contributions"] > 0
     assert "blocks 8x4" in done.stdout
+
+
+def test_barriers_wait_for_the_slowest_warp_of_each_batch():
+    # Two Gaussians of sigma 0.5 px in one tile: the first in warp 0's pixels (top left),
+    # the second in warp 7's (bottom right); each is one warp's only step.
+    proj = SimpleNamespace(
+        means2d=torch.tensor([[2.0, 1.0], [13.0, 14.0]]),
+        conics=torch.tensor([[4.0, 0.0, 4.0], [4.0, 0.0, 4.0]]),
+        opacities=torch.tensor([0.9, 0.9]),
+    )  # fmt: skip
+    bins = SimpleNamespace(sorted_ids=torch.tensor([0, 1], dtype=torch.int32),
+                           tile_starts=torch.tensor([0, 2]))  # fmt: skip
+    n_contrib = torch.full((16, 16), 2, dtype=torch.int32)
+    one_batch = warp_stats.batch_barriers(proj, bins, n_contrib, 16, 16, batch=256)
+    assert one_batch["mean_warp_steps"] == 2 / 8
+    assert one_batch["tile_slowest_warp_steps"] == 1  # without barriers: in parallel
+    assert one_batch["batch_slowest_warp_steps"] == 1
+    # A barrier after each entry: the block waits for warp 0, then for warp 7.
+    assert warp_stats.batch_barriers(proj, bins, n_contrib, 16, 16, batch=1)[
+        "batch_slowest_warp_steps"] == 2  # fmt: skip
