@@ -35,8 +35,8 @@ def layouts() -> dict[str, torch.Tensor]:
 
 
 def tile_takes(proj, bins, n_contrib, width, height):
-    """Per tile with entries, (tile, takes): takes [entries, 256] bool, whether each of the
-    tile's pixels (row-major) takes each entry (alpha >= 1/255 within the 3-sigma cut,
+    """Per tile with entries, takes [entries, 256] bool: whether each of the tile's pixels
+    (row-major) takes each entry (alpha >= 1/255 within the 3-sigma cut,
     before the pixel's n_contrib). Alpha as the blend computes it, with torch's exp (the
     kernels' exponential differs in the last bits, so a pixel at the 1/255 threshold may
     count differently)."""
@@ -59,8 +59,8 @@ def tile_takes(proj, bins, n_contrib, width, height):
                  - conic[g, 1, None] * dx * dy)  # fmt: skip
         alpha = torch.clamp(opacity[g, None] * torch.exp(power.clamp(max=0)), max=ALPHA_MAX)
         stop = last[py.clamp(max=height - 1), px.clamp(max=width - 1)]
-        yield tile, ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
-                     & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
+        yield ((power >= -0.5 * SIGMA_EXTENT**2) & (alpha >= ALPHA_MIN) & inside[None]
+               & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
 
 
 def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
@@ -68,7 +68,7 @@ def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.
     warp's lanes take the entry: [33] int64, index = lanes."""
     threads = layouts()
     hist = {name: torch.zeros(WARP + 1, dtype=torch.int64) for name in threads}
-    for _, takes in tile_takes(proj, bins, n_contrib, width, height):
+    for takes in tile_takes(proj, bins, n_contrib, width, height):
         # Each layout groups the same pixels into its own warps.
         for name, of_thread in threads.items():
             lanes = takes[:, of_thread].reshape(len(takes), -1, WARP).sum(-1).reshape(-1)
@@ -85,9 +85,9 @@ def batch_barriers(proj, bins, n_contrib, width, height, batch: int = 256) -> di
     its average warp."""
     of_thread = layouts()["blocks 8x4"]
     mean = tile = per_batch = 0.0
-    for _, takes in tile_takes(proj, bins, n_contrib, width, height):
+    for takes in tile_takes(proj, bins, n_contrib, width, height):
         steps = takes[:, of_thread].reshape(len(takes), -1, WARP).any(-1).float()  # [E, warps]
-        batches = -(-len(takes) // batch)
+        batches = math.ceil(len(takes) / batch)
         padded = torch.zeros(batches * batch, steps.shape[1])
         padded[: len(takes)] = steps
         mean += float(steps.sum()) / steps.shape[1]
@@ -150,25 +150,23 @@ def main() -> None:
     rows = []
     print(f"{'N':>9} {'layout':>11} {'warp steps':>11} {'with any':>9} {'lanes':>6} "
           f"{'<=2':>6} {'<=8':>6} {'full':>6}")  # fmt: skip
-    walks = {n: tile_walk(n, w, h, torch.device(a.device)) for n in a.n}
-    for n, (proj, bins, n_contrib) in walks.items():
-        for name, hist in contributing_lanes(proj, bins, n_contrib, w, h).items():
+    barriers = []  # the blocks' walks against their average warp's (8 x 4 blocks)
+    for n in a.n:
+        walk = tile_walk(n, w, h, torch.device(a.device))
+        for name, hist in contributing_lanes(*walk, w, h).items():
             r = {"n": n, "width": w, "height": h, "layout": name, **summary(hist)}
             rows.append(r)
             print(f"{n:>9} {name:>11} {r['warp_steps']:>11} {r['with_contributor_share']:>9.1%} "
                   f"{r['mean_lanes']:>6.1f} {r['at_most_2_lanes_share']:>6.1%} "
                   f"{r['at_most_8_lanes_share']:>6.1%} {r['full_warp_share']:>6.1%}")  # fmt: skip
-    # The blocks' walks against their average warp's (8 x 4 blocks).
-    barriers = []
+        barriers += [{"n": n, "width": w, "height": h, **batch_barriers(*walk, w, h, batch=b)}
+                     for b in a.batches]  # fmt: skip
     print(f"\n{'N':>9} {'batch':>6} {'mean warp steps':>16} {'slowest/tile':>13} "
           f"{'slowest/batch':>14}")  # fmt: skip
-    for n, walk in walks.items():
-        for batch in a.batches:
-            r = {"n": n, "width": w, "height": h, **batch_barriers(*walk, w, h, batch=batch)}
-            barriers.append(r)
-            m = r["mean_warp_steps"]
-            print(f"{n:>9} {batch:>6} {m:>16.0f} {r['tile_slowest_warp_steps'] / m:>12.2f}x "
-                  f"{r['batch_slowest_warp_steps'] / m:>13.2f}x")  # fmt: skip
+    for r in barriers:
+        m = r["mean_warp_steps"]
+        print(f"{r['n']:>9} {r['batch']:>6} {m:>16.0f} {r['tile_slowest_warp_steps'] / m:>12.2f}x "
+              f"{r['batch_slowest_warp_steps'] / m:>13.2f}x")  # fmt: skip
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(
         {"benchmark": "warp_stats", "results": rows, "barriers": barriers}, indent=2))  # fmt: skip
