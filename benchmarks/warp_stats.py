@@ -36,10 +36,9 @@ def layouts() -> dict[str, torch.Tensor]:
 
 def tile_takes(proj, bins, n_contrib, width, height):
     """Per tile with entries, takes [entries, 256] bool: whether each of the tile's pixels
-    (row-major) takes each entry (alpha >= 1/255 within the 3-sigma cut,
-    before the pixel's n_contrib). Alpha as the blend computes it, with torch's exp (the
-    kernels' exponential differs in the last bits, so a pixel at the 1/255 threshold may
-    count differently)."""
+    (row-major) takes each entry (alpha >= 1/255 within the 3-sigma cut, before the pixel's
+    n_contrib). Alpha as the blend computes it, with torch's exp (the kernels' exponential
+    differs in the last bits, so a pixel at the 1/255 threshold may count differently)."""
     ids, starts = bins.sorted_ids.long().cpu(), bins.tile_starts.cpu()
     mean, conic = proj.means2d.cpu(), proj.conics.cpu()
     opacity, last = proj.opacities.reshape(-1).cpu(), n_contrib.cpu()
