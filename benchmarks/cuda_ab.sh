@@ -25,6 +25,7 @@ WORK=${AB_WORK:-/tmp/gs3lam-ab}  # the builds and their test folders
 mkdir -p "$RESULTS" "$WORK"
 RESULTS=$(cd "$RESULTS" && pwd) WORK=$(cd "$WORK" && pwd)  # absolute: commands run elsewhere
 SUMMARY=$RESULTS/summary.txt
+RES=${RES:-1200x680} PROFILE_N=${PROFILE_N-3000000}  # PROFILE_N set but empty: no profile
 export PYTHONUNBUFFERED=1 MAX_JOBS=${MAX_JOBS:-8}
 note() { echo "$(date +%T) $*" | tee -a "$SUMMARY"; }
 src_of() { if [ "$1" = A ]; then echo "$BASE"; else echo "$REPO"; fi; }
@@ -76,7 +77,7 @@ read -r -a n_args <<<"${N:+--n $N}"
 for round in $(seq "${ROUNDS:-3}"); do
   for v in A B; do
     echo "== $v round $round" >>"$RESULTS/bench.log"
-    in_site $v timeout 180 python -m gs3lam.cli.bench raster --device cuda --res "${RES:-1200x680}" \
+    in_site $v timeout 180 python -m gs3lam.cli.bench raster --device cuda --res "$RES" \
       "${n_args[@]}" --peers --no-chart --json "$WORK/raster$v$round.json" >>"$RESULTS/bench.log" 2>&1
     note "bench $v round $round: exit $?"
     sed -n "/^== $v round $round\$/,\$p" "$RESULTS/bench.log" | grep -E "^gs3lam +[0-9,]+ +[0-9]+x[0-9]+" | sed "s/^/$v$round /" >>"$SUMMARY"
@@ -92,11 +93,11 @@ for v in "${tests[@]}"; do
   tail -n 3 "$RESULTS/tests.log" >>"$SUMMARY"
 done
 
-if [ -n "${PROFILE_N-3000000}" ]; then
+if [ -n "$PROFILE_N" ]; then
   for v in A B; do
     echo "== profile_stages on $v" >>"$RESULTS/profile.log"
-    in_site $v timeout 120 python "$(src_of $v)/benchmarks/profile_stages.py" --n "${PROFILE_N:-3000000}" \
-      --res "${RES:-1200x680}" --kernels --json "$WORK/profile$v.json" >>"$RESULTS/profile.log" 2>&1
+    in_site $v timeout 120 python "$(src_of $v)/benchmarks/profile_stages.py" --n "$PROFILE_N" \
+      --res "$RES" --kernels --json "$WORK/profile$v.json" >>"$RESULTS/profile.log" 2>&1
     note "profile $v: exit $?"
   done
 fi
