@@ -2,17 +2,20 @@
 # A/B of two builds on a CUDA machine, in one command: builds the baseline (A) and this
 # checkout (B) side by side, times `gs3lam-bench raster` on each in interleaved rounds (so that
 # both see the same host and clocks), runs the tests marked `cuda` on B (and on A with
-# TEST_A=1) and the per-kernel times of both (profile_stages.py --kernels).
+# TEST_A=1), the per-kernel times of both (profile_stages.py --kernels) and, with NCU=1,
+# Nsight Compute on each one's forward blend.
 #
 #   git archive REV | (mkdir -p .device/base && tar -x -C .device/base)   # here: the baseline
 #   bash benchmarks/cuda_ab.sh .device/base                             # there
 #
 # Settings (environment): ROUNDS (3), RES (1200x680), N (the bench's default counts),
-# PROFILE_N (3000000; empty: no profile), TEST_A (0), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK
-# (/tmp/gs3lam-ab: the builds and their test folders).
-# Results go to $OUT (the device machine's return folder) or bench_results/ab: five files at
-# most (summary.txt; build, bench, tests and profile logs), each step appending as it ends,
-# so a run cut off by its time limit still returns what it did.
+# PROFILE_N (3000000; empty: no profile), TEST_A (0), TEST_B (1), NCU (0: one launch of the
+# forward blend at PROFILE_N or 3M per build, the detailed sections and warp stalls; where
+# ncu is on the PATH), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK (/tmp/gs3lam-ab: the builds
+# and their test folders).
+# Results go to $OUT (the device machine's return folder) or bench_results/ab: six files at
+# most (summary.txt; build, bench, tests, profile and ncu logs), each step appending as it
+# ends, so a run cut off by its time limit still returns what it did.
 set -uo pipefail
 [ $# -eq 1 ] && [ -f "$1/pyproject.toml" ] || {
   echo "usage: $0 BASELINE_SOURCE_DIR (a gs3lam source tree, e.g. from git archive)" >&2
@@ -84,9 +87,10 @@ for round in $(seq "${ROUNDS:-3}"); do
   done
 done
 
-tests=(B)
+tests=()
+[ "${TEST_B:-1}" = 1 ] && tests+=(B)
 [ "${TEST_A:-0}" = 1 ] && tests+=(A)
-for v in "${tests[@]}"; do
+for v in "${tests[@]+"${tests[@]}"}"; do
   echo "== pytest -m cuda on $v" >>"$RESULTS/tests.log"
   in_site $v timeout 420 python -m pytest -m cuda -q -p no:cacheprovider -rfE tests >>"$RESULTS/tests.log" 2>&1
   note "tests $v: exit $?"
@@ -99,6 +103,22 @@ if [ -n "$PROFILE_N" ]; then
     in_site $v timeout 120 python "$(src_of $v)/benchmarks/profile_stages.py" --n "$PROFILE_N" \
       --res "$RES" --kernels --json "$WORK/profile$v.json" >>"$RESULTS/profile.log" 2>&1
     note "profile $v: exit $?"
+  done
+fi
+if [ "${NCU:-0}" = 1 ]; then
+  # The lines of each report that summary.txt keeps.
+  ncu_metrics="Duration|Issue Slots Busy|Warp Cycles Per Issued Instruction|Eligible Warps"
+  ncu_metrics+=" Per Scheduler|Achieved Occupancy"
+  for v in A B; do
+    echo "== ncu on $v" >>"$RESULTS/ncu.log"
+    in_site $v timeout 200 ncu --clock-control none --set detailed --section WarpStateStats \
+      --section SchedulerStats --section Occupancy --kernel-name regex:blend_forward \
+      --launch-skip 2 --launch-count 1 python -m gs3lam.cli.bench raster --device cuda \
+      --n "${PROFILE_N:-3000000}" --res "$RES" --warmup 1 --iters 1 --no-chart \
+      --json "$WORK/ncu$v.json" >>"$RESULTS/ncu.log" 2>&1
+    note "ncu $v: exit $?"
+    sed -n "/^== ncu on $v\$/,\$p" "$RESULTS/ncu.log" | grep -E "^ +($ncu_metrics) " |
+      sed "s/^ */$v /" >>"$SUMMARY"
   done
 fi
 note done

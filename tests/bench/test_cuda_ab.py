@@ -1,4 +1,4 @@
-"""benchmarks/cuda_ab.sh: its order of work and what it writes, with `python` and
+"""benchmarks/cuda_ab.sh: its order of work and what it writes, with `python`, `ncu` and
 `nvidia-smi` replaced by scripts that log their calls (no build, no GPU)."""
 
 import os
@@ -21,13 +21,26 @@ case "$*" in
 esac
 """
 
+# Logs its call as python does, and prints a report's lines for the build it profiles.
+FAKE_NCU = """#!/usr/bin/env bash
+echo "$(basename "$PYTHONPATH") ncu $*" >> "$CALLS"
+site=$(basename "$PYTHONPATH")
+echo "    Duration                         us       7$(echo "${site#site}" | tr AB 12)0.00"
+echo "    Branch Efficiency                   %        79.19"
+"""
+
 pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
 
 
 def fake_path(tmp_path: Path) -> dict:
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
-    for name, text in (("python", FAKE_PYTHON), ("nvidia-smi", "#!/bin/sh\necho fake GPU\n")):
+    fakes = (
+        ("python", FAKE_PYTHON),
+        ("ncu", FAKE_NCU),
+        ("nvidia-smi", "#!/bin/sh\necho fake GPU\n"),
+    )
+    for name, text in fakes:
         (bin_dir / name).write_text(text)
         (bin_dir / name).chmod(0o755)
     env = dict(os.environ, PATH=f"{bin_dir}:{os.environ['PATH']}", CALLS=str(tmp_path / "calls"))
@@ -67,6 +80,29 @@ def test_builds_both_then_interleaves_rounds_and_tests(tmp_path, test_a, tested)
     rows = [line.split()[0] for line in summary.splitlines() if "1200x680" in line]
     assert rows == ["A1", "B1", "A2", "B2"]  # each round's table row, once
     assert "3 passed" in summary
+
+
+def test_ncu_profiles_the_forward_blend_of_each_build_and_tests_can_be_skipped(tmp_path):
+    base = tmp_path / "base"
+    base.mkdir()
+    (base / "pyproject.toml").write_text("")
+    env = dict(fake_path(tmp_path), NCU="1", TEST_B="0", PROFILE_N="")
+    r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    calls = (tmp_path / "calls").read_text().splitlines()
+    assert not [c for c in calls if " -m pytest " in c or "profile_stages.py" in c]
+    ncu = [c for c in calls if " ncu " in c]
+    assert [c.split()[0] for c in ncu] == ["siteA", "siteB"]
+    assert all("regex:blend_forward" in c and "--n 3000000" in c for c in ncu)
+    out = tmp_path / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["bench.log", "build.log", "ncu.log",
+                                                     "summary.txt"]  # fmt: skip
+    summary = (out / "summary.txt").read_text().splitlines()
+    # Each build's own report line, once, and none of the lines it does not keep.
+    assert [line.split()[:2] + line.split()[-1:] for line in summary if "Duration" in line] == [
+        ["A", "Duration", "710.00"], ["B", "Duration", "720.00"],
+    ]  # fmt: skip
+    assert not [line for line in summary if "Branch" in line]
 
 
 def test_stops_when_a_build_is_not_what_imports(tmp_path):
