@@ -48,6 +48,12 @@ def fake_path(tmp_path: Path) -> dict:
     return env
 
 
+def source_tree(path: Path) -> Path:
+    path.mkdir()
+    (path / "pyproject.toml").write_text("")
+    return path
+
+
 def test_usage_error_names_the_argument(tmp_path):
     r = subprocess.run(["bash", str(SCRIPT), str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 2
@@ -82,10 +88,36 @@ def test_builds_both_then_interleaves_rounds_and_tests(tmp_path, test_a, tested)
     assert "3 passed" in summary
 
 
+def test_further_trees_are_built_timed_tested_and_profiled_like_b(tmp_path):
+    base, other = source_tree(tmp_path / "base"), source_tree(tmp_path / "other")
+    env = dict(fake_path(tmp_path), ROUNDS="1")
+    r = subprocess.run(
+        ["bash", str(SCRIPT), str(base), str(other)], env=env, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    calls = (tmp_path / "calls").read_text().splitlines()
+    builds = sorted(c.split()[-1] for c in calls if " -m pip install " in c)
+    assert builds == sorted([str(base), str(REPO), str(other)])
+    assert [c.split()[0] for c in calls if "gs3lam.cli.bench" in c] == ["siteA", "siteB", "siteC"]
+    assert [c.split()[0] for c in calls if " -m pytest " in c] == ["siteB", "siteC"]
+    assert [c.split()[0] for c in calls if "profile_stages.py" in c] == ["siteA", "siteB", "siteC"]
+    summary = (tmp_path / "out" / "summary.txt").read_text()
+    assert [line.split()[0] for line in summary.splitlines() if "1200x680" in line] == [
+        "A1", "B1", "C1",
+    ]  # fmt: skip
+
+
+def test_a_tree_without_pyproject_is_refused_by_name(tmp_path):
+    base = source_tree(tmp_path / "base")
+    r = subprocess.run(
+        ["bash", str(SCRIPT), str(base), str(tmp_path / "missing")], capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    assert "missing has no pyproject.toml" in r.stderr
+
+
 def test_ncu_profiles_the_forward_blend_of_each_build_and_tests_can_be_skipped(tmp_path):
-    base = tmp_path / "base"
-    base.mkdir()
-    (base / "pyproject.toml").write_text("")
+    base = source_tree(tmp_path / "base")
     env = dict(fake_path(tmp_path), NCU="1", TEST_B="0", PROFILE_N="")
     r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -106,9 +138,7 @@ def test_ncu_profiles_the_forward_blend_of_each_build_and_tests_can_be_skipped(t
 
 
 def test_stops_when_a_build_is_not_what_imports(tmp_path):
-    base = tmp_path / "base"
-    base.mkdir()
-    (base / "pyproject.toml").write_text("")
+    base = source_tree(tmp_path / "base")
     env = dict(fake_path(tmp_path), SHADOWED="1")
     r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
     assert r.returncode == 1
