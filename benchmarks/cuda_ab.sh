@@ -19,15 +19,15 @@
 set -uo pipefail
 usage() { # [WHY]
   echo "usage: $0 BASELINE_SOURCE_DIR [SOURCE_DIR ...]: gs3lam source trees (e.g. from" \
-    "git archive), five at most${1:+; $1}" >&2
+    "git archive), four at most (with this checkout, five builds)${1:+; $1}" >&2
   exit 2
 }
-[ $# -ge 1 ] && [ $# -le 5 ] || usage
+[ $# -ge 1 ] && [ $# -le 4 ] || usage
 REPO=$(cd "$(dirname "$0")/.." && pwd)
 # The builds: A the baseline, B this checkout, C, D, ... the further trees.
 declare -A SRC=([B]=$REPO)
 VARIANTS=(A B)
-letters=(A C D E F)
+letters=(A C D E)
 i=0
 for dir in "$@"; do
   [ -f "$dir/pyproject.toml" ] || usage "$dir has no pyproject.toml"
