@@ -23,8 +23,8 @@ esac
 
 # Logs its call as python does, and prints a report's lines for the build it profiles.
 FAKE_NCU = """#!/usr/bin/env bash
-echo "$(basename "$PYTHONPATH") ncu $*" >> "$CALLS"
 site=$(basename "$PYTHONPATH")
+echo "$site ncu $*" >> "$CALLS"
 echo "    Duration                         us       7$(echo "${site#site}" | tr AB 12)0.00"
 echo "    Branch Efficiency                   %        79.19"
 """
