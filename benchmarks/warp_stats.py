@@ -62,6 +62,11 @@ def tile_takes(proj, bins, n_contrib, width, height):
                & (torch.arange(b - a)[:, None] < stop[None]))  # fmt: skip
 
 
+def by_warp(takes: torch.Tensor, of_thread: torch.Tensor) -> torch.Tensor:
+    """takes [entries, 256] grouped into a layout's warps: [entries, 8, 32]."""
+    return takes[:, of_thread].reshape(len(takes), -1, WARP)
+
+
 def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.Tensor]:
     """Per layout, a histogram over warp steps (tile entries x warps) of how many of the
     warp's lanes take the entry: [33] int64, index = lanes."""
@@ -70,7 +75,7 @@ def contributing_lanes(proj, bins, n_contrib, width, height) -> dict[str, torch.
     for takes in tile_takes(proj, bins, n_contrib, width, height):
         # Each layout groups the same pixels into its own warps.
         for name, of_thread in threads.items():
-            lanes = takes[:, of_thread].reshape(len(takes), -1, WARP).sum(-1).reshape(-1)
+            lanes = by_warp(takes, of_thread).sum(-1).reshape(-1)
             hist[name] += torch.bincount(lanes, minlength=WARP + 1)
     return hist
 
@@ -85,7 +90,7 @@ def batch_barriers(proj, bins, n_contrib, width, height, batch: int = 256) -> di
     of_thread = layouts()["blocks 8x4"]
     mean = tile = per_batch = 0.0
     for takes in tile_takes(proj, bins, n_contrib, width, height):
-        steps = takes[:, of_thread].reshape(len(takes), -1, WARP).any(-1).float()  # [E, warps]
+        steps = by_warp(takes, of_thread).any(-1).float()  # [entries, warps]
         batches = math.ceil(len(takes) / batch)
         padded = torch.zeros(batches * batch, steps.shape[1])
         padded[: len(takes)] = steps
