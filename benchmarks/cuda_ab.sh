@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # A/B of builds on a CUDA machine, in one command: builds the baseline (A), this checkout (B)
 # and any further source trees given (C, D, ...) side by side, times `gs3lam-bench raster` on
-# each in interleaved rounds (so that all see the same host and clocks), runs the tests marked
-# `cuda` on all but A (and on A with TEST_A=1), the per-kernel times of each
-# (profile_stages.py --kernels) and, with NCU=1, Nsight Compute on each one's forward blend.
+# each in interleaved rounds (so that all see the same host and clocks), the per-kernel times
+# of each (profile_stages.py --kernels), with NCU=1 Nsight Compute on each one's forward blend,
+# and last (the longest step, so that a run cut short by its time limit still has the
+# measurements) the tests marked `cuda` on all but A (and on A with TEST_A=1).
 #
 #   git archive REV | (mkdir -p .device/base && tar -x -C .device/base)   # here: the baseline
 #   bash benchmarks/cuda_ab.sh .device/base [.device/other ...]         # there
 #
-# Settings (environment): ROUNDS (3), RES (1200x680), N (the bench's default counts),
+# Settings (environment): ROUNDS (3; 0: no bench), RES (1200x680), N (the bench's default counts),
 # PROFILE_N (3000000; empty: no profile), TEST_A (0), TEST_B (1: the tests of B, C, ...), NCU
 # (0: one launch of the forward blend at PROFILE_N or 3M per build, the detailed sections and
 # warp stalls; where ncu is on the PATH), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK
@@ -108,16 +109,6 @@ for round in $(seq "${ROUNDS:-3}"); do
   done
 done
 
-tests=()
-[ "${TEST_B:-1}" = 1 ] && tests+=("${VARIANTS[@]:1}")
-[ "${TEST_A:-0}" = 1 ] && tests+=(A)
-for v in "${tests[@]+"${tests[@]}"}"; do
-  echo "== pytest -m cuda on $v" >>"$RESULTS/tests.log"
-  in_site $v timeout 420 python -m pytest -m cuda -q -p no:cacheprovider -rfE tests >>"$RESULTS/tests.log" 2>&1
-  note "tests $v: exit $?"
-  tail -n 3 "$RESULTS/tests.log" >>"$SUMMARY"
-done
-
 if [ -n "$PROFILE_N" ]; then
   for v in "${VARIANTS[@]}"; do
     echo "== profile_stages on $v" >>"$RESULTS/profile.log"
@@ -142,4 +133,14 @@ if [ "${NCU:-0}" = 1 ]; then
       sed "s/^ */$v /" >>"$SUMMARY"
   done
 fi
+tests=()
+[ "${TEST_B:-1}" = 1 ] && tests+=("${VARIANTS[@]:1}")
+[ "${TEST_A:-0}" = 1 ] && tests+=(A)
+for v in "${tests[@]+"${tests[@]}"}"; do
+  echo "== pytest -m cuda on $v" >>"$RESULTS/tests.log"
+  in_site $v timeout 420 python -m pytest -m cuda -q -p no:cacheprovider -rfE tests >>"$RESULTS/tests.log" 2>&1
+  note "tests $v: exit $?"
+  tail -n 3 "$RESULTS/tests.log" >>"$SUMMARY"
+done
+
 note done

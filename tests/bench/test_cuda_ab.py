@@ -88,7 +88,7 @@ def test_builds_both_then_interleaves_rounds_and_tests(tmp_path, test_a, tested)
     assert "3 passed" in summary
 
 
-def test_further_trees_are_built_timed_tested_and_profiled_like_b(tmp_path):
+def test_further_trees_are_built_timed_profiled_and_tested_like_b(tmp_path):
     base, other = source_tree(tmp_path / "base"), source_tree(tmp_path / "other")
     env = dict(fake_path(tmp_path), ROUNDS="1")
     r = subprocess.run(
@@ -101,6 +101,9 @@ def test_further_trees_are_built_timed_tested_and_profiled_like_b(tmp_path):
     assert [c.split()[0] for c in calls if "gs3lam.cli.bench" in c] == ["siteA", "siteB", "siteC"]
     assert [c.split()[0] for c in calls if " -m pytest " in c] == ["siteB", "siteC"]
     assert [c.split()[0] for c in calls if "profile_stages.py" in c] == ["siteA", "siteB", "siteC"]
+    # Tests come last, after every measurement: a run cut short still has the profiles.
+    steps = [c for c in calls if "profile_stages.py" in c or " -m pytest " in c]
+    assert [" -m pytest " in c for c in steps] == [False, False, False, True, True]
     summary = (tmp_path / "out" / "summary.txt").read_text()
     assert [line.split()[0] for line in summary.splitlines() if "1200x680" in line] == [
         "A1", "B1", "C1",
@@ -144,3 +147,13 @@ def test_stops_when_a_build_is_not_what_imports(tmp_path):
     assert r.returncode == 1
     assert "gs3lam imports from elsewhere" in (tmp_path / "out" / "summary.txt").read_text()
     assert "gs3lam.cli.bench" not in (tmp_path / "calls").read_text()
+
+
+def test_no_rounds_builds_and_profiles_only(tmp_path):
+    base = source_tree(tmp_path / "base")
+    env = dict(fake_path(tmp_path), ROUNDS="0", TEST_B="0")
+    r = subprocess.run(["bash", str(SCRIPT), str(base)], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    calls = (tmp_path / "calls").read_text()
+    assert "gs3lam.cli.bench" not in calls and " -m pytest " not in calls
+    assert calls.count("profile_stages.py") == 2
