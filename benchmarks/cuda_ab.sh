@@ -9,10 +9,10 @@
 #   git archive REV | (mkdir -p .device/base && tar -x -C .device/base)   # here: the baseline
 #   bash benchmarks/cuda_ab.sh .device/base [.device/other ...]         # there
 #
-# Settings (environment): ROUNDS (3; 0: no bench), RES (1200x680), N (the bench's default counts),
-# PROFILE_N (3000000; empty: no profile), TEST_A (0), TEST_B (1: the tests of B, C, ...), NCU
-# (0: one launch of the forward blend at PROFILE_N or 3M per build, the detailed sections and
-# warp stalls; where ncu is on the PATH), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK
+# Settings (environment): ROUNDS (3; 0: no bench), RES (1200x680), N (the bench's default
+# counts), PROFILE_N (3000000; empty: no profile), TEST_A (0), TEST_B (1: the tests of B, C,
+# ...), NCU (0: one launch of the forward blend at PROFILE_N or 3M per build, the detailed
+# sections and warp stalls; where ncu is on the PATH), GS3LAM_CUDA_ARCHITECTURES (90), AB_WORK
 # (/tmp/gs3lam-ab: the builds and their test folders).
 # Results go to $OUT (the device machine's return folder) or bench_results/ab: six files at
 # most (summary.txt; build, bench, tests, profile and ncu logs), each step appending as it
